@@ -1,0 +1,264 @@
+"""Policies for QT-Opt: an ensemble of Q-networks whose greedy action is found by CEM."""
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    NatureCNN,
+)
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize, q_values_of_action_samples
+
+
+class QTOptPolicy(BasePolicy):
+    """
+    Policy class for QT-Opt.
+
+    It holds the online critics, their Polyak-averaged target copy and a lagged target copy
+    (hard-updated by the algorithm). Actions are the CEM maximiser of the first Q-network; actions
+    live in ``[-1, 1]`` internally and are rescaled to the action space by ``predict()``.
+
+    :param observation_space: Observation space.
+    :param action_space: Action space (a bounded ``Box``).
+    :param lr_schedule: Learning rate schedule (could be constant).
+    :param net_arch: Hidden layer sizes of each Q-network.
+    :param activation_fn: Activation function.
+    :param features_extractor_class: Features extractor to use.
+    :param features_extractor_kwargs: Keyword arguments to pass to the features extractor.
+    :param normalize_images: Whether to normalize images or not, dividing by 255.0.
+    :param optimizer_class: The optimizer to use.
+    :param optimizer_kwargs: Additional keyword arguments, excluding the learning rate, to pass to the optimizer.
+    :param n_critics: Number of Q-networks in the ensemble.
+    :param cem_samples: CEM samples per state and iteration when acting.
+    :param cem_elites: CEM elites when acting.
+    :param cem_iterations: CEM iterations when acting.
+    :param cem_init_std: Standard deviation of the first CEM Gaussian.
+    :param cem_min_std: Minimum standard deviation of the CEM Gaussian.
+    :param target_cem_samples: CEM samples for the Bellman targets (defaults to ``cem_samples``).
+    :param target_cem_elites: CEM elites for the Bellman targets (defaults to ``cem_elites``).
+    :param target_cem_iterations: CEM iterations for the Bellman targets (defaults to ``cem_iterations``).
+    """
+
+    critic: ContinuousCritic
+    critic_target: ContinuousCritic
+    critic_lagged: ContinuousCritic
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        cem_samples: int = 64,
+        cem_elites: int = 6,
+        cem_iterations: int = 2,
+        cem_init_std: float = 0.5,
+        cem_min_std: float = 0.05,
+        target_cem_samples: int | None = None,
+        target_cem_elites: int | None = None,
+        target_cem_iterations: int | None = None,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+            normalize_images=normalize_images,
+        )
+        if n_critics < 1:
+            raise ValueError(f"n_critics must be >= 1, got {n_critics}")
+        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
+        self.activation_fn = activation_fn
+        self.n_critics = n_critics
+        self.cem_config = CEMConfig(cem_samples, cem_elites, cem_iterations, cem_init_std, cem_min_std)
+        self.target_cem_config = CEMConfig(
+            cem_samples if target_cem_samples is None else target_cem_samples,
+            cem_elites if target_cem_elites is None else target_cem_elites,
+            cem_iterations if target_cem_iterations is None else target_cem_iterations,
+            cem_init_std,
+            cem_min_std,
+        )
+        self.action_dim = int(action_space.shape[0])
+        self._build(lr_schedule)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.critic = self.make_critic()
+        self.critic_target = self.make_critic()
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_lagged = self.make_critic()
+        self.critic_lagged.load_state_dict(self.critic.state_dict())
+        self.critic_target.set_training_mode(False)
+        self.critic_lagged.set_training_mode(False)
+        self.critic.optimizer = self.optimizer_class(
+            self.critic.parameters(),
+            lr=lr_schedule(1),  # type: ignore[call-arg]
+            **self.optimizer_kwargs,
+        )
+        # Fixed noise makes deterministic actions a pure function of the observation
+        # (reproducible across calls and after save/load), while exploration draws fresh noise.
+        generator = th.Generator().manual_seed(0)
+        config = self.cem_config
+        noise = th.randn(config.n_iterations, config.n_samples, self.action_dim, generator=generator)
+        self.register_buffer("cem_fixed_noise", noise)
+
+    def make_critic(self) -> ContinuousCritic:
+        """
+        Create one Q-network ensemble with its own features extractor.
+
+        :return: The critic.
+        """
+        features_extractor = self.make_features_extractor()
+        return ContinuousCritic(
+            self.observation_space,
+            self.action_space,
+            net_arch=self.net_arch,
+            features_extractor=features_extractor,
+            features_dim=features_extractor.features_dim,
+            activation_fn=self.activation_fn,
+            normalize_images=self.normalize_images,
+            n_critics=self.n_critics,
+            # No actor trains the features: the critic loss must reach the extractor.
+            share_features_extractor=False,
+        ).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        target = self.target_cem_config
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                n_critics=self.n_critics,
+                cem_samples=self.cem_config.n_samples,
+                cem_elites=self.cem_config.n_elites,
+                cem_iterations=self.cem_config.n_iterations,
+                cem_init_std=self.cem_config.init_std,
+                cem_min_std=self.cem_config.min_std,
+                target_cem_samples=target.n_samples,
+                target_cem_elites=target.n_elites,
+                target_cem_iterations=target.n_iterations,
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+                features_extractor_class=self.features_extractor_class,
+                features_extractor_kwargs=self.features_extractor_kwargs,
+            )
+        )
+        return data
+
+    def cem_argmax(
+        self,
+        critic: ContinuousCritic,
+        obs: PyTorchObs,
+        config: CEMConfig,
+        deterministic: bool = False,
+        candidates: th.Tensor | None = None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Greedy action of ``critic``'s first Q-network, found by CEM for a batch of observations.
+
+        :param critic: The critic to maximise (online, target or lagged).
+        :param obs: Batch of (preprocessed-by-``obs_to_tensor``) observations.
+        :param config: CEM settings.
+        :param deterministic: Use the fixed noise (only with the acting settings).
+        :param candidates: Optional extra candidate actions ``(batch, k, action_dim)``.
+        :return: Actions in ``[-1, 1]`` ``(batch, action_dim)`` and their Q-values ``(batch,)``.
+        """
+        features = critic.extract_features(obs, critic.features_extractor)
+        q_net = critic.q_networks[0]
+        return cem_maximize(
+            lambda actions: q_values_of_action_samples(q_net, features, actions),
+            batch_size=features.shape[0],
+            action_dim=self.action_dim,
+            config=config,
+            device=features.device,
+            noise=self.cem_fixed_noise if deterministic else None,
+            candidates=candidates,
+        )
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        actions, _ = self.cem_argmax(self.critic, observation, self.cem_config, deterministic=deterministic)
+        return actions
+
+    def predict_value(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        State value ``V(s) = min_i Q_i(s, a*)`` at the deterministic CEM action ``a*``.
+
+        Used by HGG to score candidate goals.
+
+        :param obs: Batch of observations as returned by ``obs_to_tensor()``.
+        :return: Values ``(batch,)``.
+        """
+        with th.no_grad():
+            actions, _ = self.cem_argmax(self.critic, obs, self.cem_config, deterministic=True)
+            q_values = th.cat(self.critic(obs, actions), dim=1)
+        return q_values.min(dim=1).values
+
+    def target_q_values(self, next_obs: PyTorchObs) -> th.Tensor:
+        """
+        Clipped double-Q estimate of ``max_a Q(s', a)`` (Equation 4).
+
+        The action is the CEM maximiser of the Polyak target network; its value is the minimum over
+        all heads of the Polyak target and the lagged target networks.
+
+        :param next_obs: Batch of next observations.
+        :return: Next-state values ``(batch, 1)``.
+        """
+        next_actions, _ = self.cem_argmax(self.critic_target, next_obs, self.target_cem_config)
+        estimates = th.cat(self.critic_target(next_obs, next_actions) + self.critic_lagged(next_obs, next_actions), dim=1)
+        return estimates.min(dim=1, keepdim=True).values
+
+    def set_training_mode(self, mode: bool) -> None:
+        """
+        Put the online critic in training or evaluation mode (targets always stay in evaluation mode).
+
+        :param mode: If true, set to training mode, else set to evaluation mode.
+        """
+        self.critic.set_training_mode(mode)
+        self.training = mode
+
+
+MlpPolicy = QTOptPolicy
+
+
+class CnnPolicy(QTOptPolicy):
+    """
+    QT-Opt policy with a NatureCNN features extractor, for image observations.
+
+    Parameters are those of :class:`QTOptPolicy`; only the default features extractor differs.
+    """
+
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+
+class MultiInputPolicy(QTOptPolicy):
+    """
+    QT-Opt policy for ``Dict`` observations (e.g. goal-conditioned panda-gym tasks).
+
+    Parameters are those of :class:`QTOptPolicy`; only the default features extractor differs.
+    """
+
+    def __init__(
+        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any
+    ) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)

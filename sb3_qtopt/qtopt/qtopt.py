@@ -1,0 +1,362 @@
+"""QT-Opt: Q-learning with a CEM maximiser and clipped double-Q over lagged target networks."""
+
+import io
+import pathlib
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
+from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
+from torch.nn import functional as F
+
+from sb3_qtopt.qtopt.cem import CEMConfig
+from sb3_qtopt.qtopt.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, QTOptPolicy
+
+SelfQTOpt = TypeVar("SelfQTOpt", bound="QTOpt")
+
+GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
+
+
+def default_goal_buffer_class() -> type[ReplayBuffer]:
+    """
+    Replay buffer used for goal-conditioned ``Dict`` environments when none is given.
+
+    :return: ``HerHggReplayBuffer`` when the buffers package is available, else SB3's ``HerReplayBuffer``.
+    """
+    try:
+        from sb3_qtopt.buffers import HerHggReplayBuffer
+    except ImportError:  # pragma: no cover - the buffers package ships with this one
+        return HerReplayBuffer
+    return HerHggReplayBuffer
+
+
+class QTOpt(OffPolicyAlgorithm):
+    """
+    QT-Opt (Kalashnikov et al., 2018) for continuous actions, as used by the paper
+    "Accelerate Training of Reinforcement Learning Agent by Utilization of Current and Previous Experience".
+
+    Q-learning without an actor: the greedy action is found by a cross-entropy-method (CEM) search
+    over the action box, both to act and to compute Bellman targets. The TD target is
+    ``r + gamma * (1 - done) * min(Q_target(s', a*), Q_lagged(s', a*))`` with ``a*`` the CEM
+    maximiser of the Polyak-averaged target network and ``Q_lagged`` a hard copy of it refreshed
+    every ``lagged_target_interval`` gradient steps (clipped double-Q, Equation 4).
+
+    For goal-conditioned ``Dict`` environments (``observation``/``achieved_goal``/``desired_goal``
+    keys), the default replay buffer is hindsight relabelling
+    (:class:`sb3_qtopt.buffers.HerHggReplayBuffer`, HER's ``future`` strategy, 4 sampled goals);
+    an explicit ``replay_buffer_class`` always wins.
+
+    :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...).
+    :param env: The environment to learn from (if registered in Gym, can be str).
+    :param learning_rate: Learning rate of the critics' optimizer (may be a schedule).
+    :param buffer_size: Size of the replay buffer.
+    :param learning_starts: How many steps of the model to collect transitions for before learning starts.
+    :param batch_size: Minibatch size for each gradient update.
+    :param tau: Polyak coefficient of the target network (between 0 and 1).
+    :param gamma: Discount factor.
+    :param train_freq: Update the model every ``train_freq`` steps (int or tuple like ``(5, "step")``).
+    :param gradient_steps: Gradient steps after each rollout (``-1``: as many as environment steps).
+    :param action_noise: Optional action noise added to exploratory actions.
+    :param replay_buffer_class: Replay buffer class (see the note on goal-conditioned environments).
+    :param replay_buffer_kwargs: Keyword arguments for the replay buffer.
+    :param optimize_memory_usage: Memory efficient replay buffer variant (see SB3's ``ReplayBuffer``).
+    :param n_steps: n-step returns (only with the default, non-dict buffer).
+    :param exploration_epsilon: Probability of a uniformly random action when acting stochastically.
+    :param lagged_target_interval: Gradient steps between hard copies of the target into the lagged target.
+    :param loss: TD loss, ``"huber"`` or ``"mse"``.
+    :param n_critics: Number of Q-networks in each ensemble.
+    :param cem_samples: CEM samples per state and iteration when acting.
+    :param cem_elites: CEM elites when acting.
+    :param cem_iterations: CEM iterations when acting.
+    :param target_cem_samples: CEM samples for the Bellman targets (``None``: same as ``cem_samples``).
+    :param target_cem_elites: CEM elites for the Bellman targets (``None``: same as ``cem_elites``).
+    :param target_cem_iterations: CEM iterations for the Bellman targets (``None``: same as ``cem_iterations``).
+    :param policy_kwargs: Additional arguments to be passed to the policy on creation.
+    :param stats_window_size: Window size for the rollout logging.
+    :param tensorboard_log: The log location for tensorboard (if None, no logging).
+    :param verbose: Verbosity level: 0 no output, 1 info, 2 debug.
+    :param seed: Seed for the pseudo random generators.
+    :param device: Device (cpu, cuda, ...) on which the code should be run.
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: QTOptPolicy
+
+    def __init__(
+        self,
+        policy: str | type[QTOptPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.95,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        exploration_epsilon: float = 0.1,
+        lagged_target_interval: int = 1000,
+        loss: str = "huber",
+        n_critics: int = 2,
+        cem_samples: int = 64,
+        cem_elites: int = 6,
+        cem_iterations: int = 2,
+        target_cem_samples: int | None = 16,
+        target_cem_elites: int | None = 4,
+        target_cem_iterations: int | None = 1,
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        # Fail before any environment or network is built.
+        CEMConfig(cem_samples, cem_elites, cem_iterations)
+        CEMConfig(
+            cem_samples if target_cem_samples is None else target_cem_samples,
+            cem_elites if target_cem_elites is None else target_cem_elites,
+            cem_iterations if target_cem_iterations is None else target_cem_iterations,
+        )
+        if n_critics < 1:
+            raise ValueError(f"n_critics must be >= 1, got {n_critics}")
+        if loss not in LOSSES:
+            raise ValueError(f"loss must be one of {sorted(LOSSES)}, got {loss!r}")
+        if not 0.0 <= exploration_epsilon <= 1.0:
+            raise ValueError(f"exploration_epsilon must be in [0, 1], got {exploration_epsilon}")
+        if lagged_target_interval < 1:
+            raise ValueError(f"lagged_target_interval must be >= 1, got {lagged_target_interval}")
+
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            support_multi_env=True,
+        )
+        self._check_action_space()
+        self.exploration_epsilon = exploration_epsilon
+        self.lagged_target_interval = lagged_target_interval
+        self.loss = loss
+        self.policy_kwargs.update(
+            n_critics=n_critics,
+            cem_samples=cem_samples,
+            cem_elites=cem_elites,
+            cem_iterations=cem_iterations,
+            target_cem_samples=target_cem_samples,
+            target_cem_elites=target_cem_elites,
+            target_cem_iterations=target_cem_iterations,
+        )
+        if self.replay_buffer_class is None and self._is_goal_env():
+            self.replay_buffer_class = default_goal_buffer_class()
+            self.replay_buffer_kwargs = {"n_sampled_goal": 4, "goal_selection_strategy": "future", **self.replay_buffer_kwargs}
+
+        if _init_setup_model:
+            self._setup_model()
+
+    def _check_action_space(self) -> None:
+        space = self.action_space
+        if not isinstance(space, spaces.Box):
+            raise ValueError(
+                f"QTOpt needs a continuous Box action space (CEM searches a box), got {type(space).__name__}: {space}"
+            )
+        if len(space.shape) != 1 or not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+            raise ValueError(f"QTOpt needs a bounded one-dimensional Box action space, got {space}")
+
+    def _is_goal_env(self) -> bool:
+        space = self.observation_space
+        return isinstance(space, spaces.Dict) and set(GOAL_KEYS) <= set(space.spaces)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.critic = self.policy.critic
+        self.critic_target = self.policy.critic_target
+        self.critic_lagged = self.policy.critic_lagged
+        # Running statistics of batch norm are copied, not averaged, as in SAC/TD3.
+        self.critic_batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
+        self.critic_batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
+        self._loss_fn = LOSSES[self.loss]
+        self._attach_to_replay_buffer()
+
+    def _attach_to_replay_buffer(self) -> None:
+        if hasattr(self.replay_buffer, "attach_model"):
+            self.replay_buffer.attach_model(self)  # type: ignore[union-attr]
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        self._attach_to_replay_buffer()
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+
+    def load_replay_buffer(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        truncate_last_traj: bool = True,
+    ) -> None:
+        """
+        Load a replay buffer from a pickle file and re-attach this model to it.
+
+        :param path: Path to the pickled replay buffer.
+        :param truncate_last_traj: With HER buffers, whether the last stored trajectory is treated as finished.
+        """
+        super().load_replay_buffer(path, truncate_last_traj)
+        self._attach_to_replay_buffer()
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """
+        Sample the replay buffer and do ``gradient_steps`` TD updates of the critics.
+
+        :param gradient_steps: Number of gradient steps.
+        :param batch_size: Minibatch size.
+        """
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.critic.optimizer)
+        assert self.replay_buffer is not None
+
+        losses, q_means, target_means = [], [], []
+        for _ in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[arg-type]
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+            with th.no_grad():
+                next_values = self.policy.target_q_values(replay_data.next_observations)
+                target_q = replay_data.rewards + (1 - replay_data.dones) * discounts * next_values
+
+            current_q = self.critic(replay_data.observations, replay_data.actions)
+            critic_loss = sum(self._loss_fn(q, target_q) for q in current_q)
+            assert isinstance(critic_loss, th.Tensor)
+            if not th.isfinite(critic_loss):
+                raise RuntimeError(
+                    f"QTOpt: non-finite critic loss ({critic_loss.item()}) at gradient step {self._n_updates + 1} "
+                    f"(timestep {self.num_timesteps}); check rewards/observations for NaN/inf or lower the learning rate"
+                )
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+            self._n_updates += 1
+
+            polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+            polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+            if self._n_updates % self.lagged_target_interval == 0:
+                self.critic_lagged.load_state_dict(self.critic_target.state_dict())
+
+            losses.append(critic_loss.item())
+            q_means.append(current_q[0].mean().item())
+            target_means.append(target_q.mean().item())
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/critic_loss", np.mean(losses))
+        self.logger.record("train/q_mean", np.mean(q_means))
+        self.logger.record("train/target_q_mean", np.mean(target_means))
+        self._record_buffer_stats()
+
+    def _record_buffer_stats(self) -> None:
+        for attribute, key in (
+            ("offline_fraction", "buffer/offline_fraction"),
+            ("last_batch_offline_share", "buffer/batch_offline_share"),
+        ):
+            value = getattr(self.replay_buffer, attribute, None)
+            if value is not None:
+                self.logger.record(key, float(value))
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        Get the CEM action (``deterministic=True``) or an exploratory one: with probability
+        ``exploration_epsilon`` per environment a uniformly random action, else CEM with fresh noise.
+
+        :param observation: The input observation.
+        :param state: Unused (no recurrent policy).
+        :param episode_start: Unused (no recurrent policy).
+        :param deterministic: Whether to return the deterministic CEM action.
+        :return: The action(s) and the (unused) state.
+        """
+        actions, state = self.policy.predict(observation, state, episode_start, deterministic)
+        if deterministic or self.exploration_epsilon <= 0:
+            return actions, state
+        batch_actions = actions.reshape(-1, *self.action_space.shape)
+        explore = np.random.random(len(batch_actions)) < self.exploration_epsilon
+        if explore.any():
+            low, high = self.action_space.low, self.action_space.high  # type: ignore[attr-defined]
+            batch_actions = batch_actions.copy()
+            batch_actions[explore] = np.random.uniform(low, high, size=(int(explore.sum()), *low.shape))
+        return batch_actions.reshape(actions.shape), state
+
+    def learn(
+        self: SelfQTOpt,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "QTOpt",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfQTOpt:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "critic",
+            "critic_target",
+            "critic_lagged",
+            "_loss_fn",
+            "critic_batch_norm_stats",
+            "critic_batch_norm_stats_target",
+        ]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "critic.optimizer"], []
