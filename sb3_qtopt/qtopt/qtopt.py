@@ -12,7 +12,13 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import (
+    DictReplayBufferSamples,
+    GymEnv,
+    MaybeCallback,
+    ReplayBufferSamples,
+    Schedule,
+)
 from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
@@ -259,11 +265,7 @@ class QTOpt(OffPolicyAlgorithm):
         losses, q_means, target_means = [], [], []
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[arg-type]
-            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
-            with th.no_grad():
-                next_values = self.policy.target_q_values(replay_data.next_observations)
-                target_q = replay_data.rewards + (1 - replay_data.dones) * discounts * next_values
-
+            target_q = self.td_target(replay_data)
             current_q = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = sum(self._loss_fn(q, target_q) for q in current_q)
             assert isinstance(critic_loss, th.Tensor)
@@ -291,6 +293,18 @@ class QTOpt(OffPolicyAlgorithm):
         self.logger.record("train/q_mean", np.mean(q_means))
         self.logger.record("train/target_q_mean", np.mean(target_means))
         self._record_buffer_stats()
+
+    def td_target(self, replay_data: ReplayBufferSamples | DictReplayBufferSamples) -> th.Tensor:
+        """
+        Clipped double-Q TD target ``r + gamma * (1 - done) * min(Q_target, Q_lagged)(s', a*)`` (Equation 4).
+
+        :param replay_data: A batch from the replay buffer (``dones`` already exclude time-outs).
+        :return: Targets of shape ``(batch, 1)``.
+        """
+        discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+        with th.no_grad():
+            next_values = self.policy.target_q_values(replay_data.next_observations)
+            return replay_data.rewards + (1 - replay_data.dones) * discounts * next_values
 
     def _record_buffer_stats(self) -> None:
         for attribute, key in (
