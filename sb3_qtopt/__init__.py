@@ -1,6 +1,7 @@
 """sb3-qtopt: QT-Opt for Stable-Baselines3 with hindsight goals, energy-based prioritisation and PD-expert data."""
 
+from sb3_qtopt.buffers import EnergyDynamicBuffer, HerHggReplayBuffer, HGGGoalWrapper
 from sb3_qtopt.qtopt import QTOpt
 from sb3_qtopt.version import __version__
 
-__all__ = ["QTOpt", "__version__"]
+__all__ = ["EnergyDynamicBuffer", "HGGGoalWrapper", "HerHggReplayBuffer", "QTOpt", "__version__"]

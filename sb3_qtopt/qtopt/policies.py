@@ -215,15 +215,16 @@ class QTOptPolicy(BasePolicy):
 
     def predict_value(self, obs: PyTorchObs) -> th.Tensor:
         """
-        State value ``V(s) = min_i Q_i(s, a*)`` at the deterministic CEM action ``a*``.
+        State value ``V(s) = min_i Q_i(s, a*)`` at a CEM action ``a*`` of the online critic.
 
-        Used by HGG to score candidate goals.
+        Used by HGG to score thousands of candidate goals at once, so the search uses the cheaper target
+        CEM settings (and bfloat16 scoring when ``target_cem_bfloat16``); the value itself is float32.
 
         :param obs: Batch of observations as returned by ``obs_to_tensor()``.
         :return: Values ``(batch,)``.
         """
         with th.no_grad():
-            actions, _ = self.cem_argmax(self.critic, obs, self.cem_config, deterministic=True)
+            actions, _ = self.cem_argmax(self.critic, obs, self.target_cem_config, bfloat16=self.target_cem_bfloat16)
             q_values = th.cat(self.critic(obs, actions), dim=1)
         return q_values.min(dim=1).values
 

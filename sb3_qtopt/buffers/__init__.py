@@ -1,0 +1,19 @@
+"""Replay buffers: HER + HGG with offline markers, energy-based prioritisation and the dynamic offline/online buffer."""
+
+from sb3_qtopt.buffers.energy import energy_priorities, trajectory_energy
+from sb3_qtopt.buffers.energy_dynamic_buffer import EnergyDynamicBuffer
+from sb3_qtopt.buffers.her_hgg_buffer import HerHggReplayBuffer
+from sb3_qtopt.buffers.hgg import AchievedTrajectoryPool, hgg_cost_matrix, match_trajectories, select_hgg_goals
+from sb3_qtopt.buffers.wrappers import HGGGoalWrapper
+
+__all__ = [
+    "AchievedTrajectoryPool",
+    "EnergyDynamicBuffer",
+    "HGGGoalWrapper",
+    "HerHggReplayBuffer",
+    "energy_priorities",
+    "hgg_cost_matrix",
+    "match_trajectories",
+    "select_hgg_goals",
+    "trajectory_energy",
+]

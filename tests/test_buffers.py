@@ -1,0 +1,493 @@
+"""Tests of sb3_qtopt.buffers: energies, HGG matching and goal injection, dynamic buffer, persistence, SB3 use."""
+
+import itertools
+import warnings
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from sb3_qtopt.buffers import (
+    AchievedTrajectoryPool,
+    EnergyDynamicBuffer,
+    HerHggReplayBuffer,
+    HGGGoalWrapper,
+    hgg_cost_matrix,
+    match_trajectories,
+    select_hgg_goals,
+    trajectory_energy,
+)
+
+PANDA_REACH = "panda_gym:PandaReach-v3"
+
+
+@pytest.fixture(autouse=True)
+def _seed_numpy():
+    # The buffers draw from numpy's global generator, as SB3's do.
+    np.random.seed(0)
+
+
+class PointGoalEnv(gym.Env):
+    """Tiny goal env: a 3-D point moved by the action; sparse reward, success ends the episode."""
+
+    def __init__(self, max_steps: int = 10) -> None:
+        box = spaces.Box(-10.0, 10.0, (3,), np.float32)
+        self.observation_space = spaces.Dict(
+            observation=spaces.Box(-1e6, 1e6, (4,), np.float32), achieved_goal=box, desired_goal=box
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+        self.max_steps = max_steps
+        self.pos = np.zeros(3)
+        self.goal = np.ones(3)
+        self.steps = 0
+
+    def _get_obs(self) -> dict[str, np.ndarray]:
+        return {
+            "observation": np.concatenate([self.pos, [self.steps]]).astype(np.float32),
+            "achieved_goal": self.pos.astype(np.float32),
+            "desired_goal": self.goal.astype(np.float32),
+        }
+
+    def _is_success(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> bool:
+        return bool(np.linalg.norm(achieved_goal - desired_goal) < 0.05)
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        return -(np.linalg.norm(achieved_goal - desired_goal, axis=-1) > 0.05).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        self.pos = self.np_random.uniform(-0.1, 0.1, 3)
+        self.goal = self.np_random.uniform(-0.5, 0.5, 3)
+        self.steps = 0
+        return self._get_obs(), {}
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        self.pos = self.pos + 0.1 * np.asarray(action)
+        self.steps += 1
+        obs = self._get_obs()
+        success = self._is_success(obs["achieved_goal"], self.goal)
+        return obs, -float(not success), success, self.steps >= self.max_steps, {"is_success": success}
+
+
+class NoRewardEnv(PointGoalEnv):
+    compute_reward = None  # type: ignore[assignment]
+
+    def __getattribute__(self, name: str) -> Any:
+        if name == "compute_reward":
+            raise AttributeError(name)
+        return super().__getattribute__(name)
+
+
+class FakePolicy:
+    """Stands in for QTOptPolicy: V(s, g) = -||g - ag(s)||."""
+
+    def __init__(self) -> None:
+        self.batch_sizes: list[int] = []
+
+    def obs_to_tensor(self, obs: dict[str, np.ndarray]) -> tuple[dict[str, th.Tensor], bool]:
+        return {key: th.as_tensor(value) for key, value in obs.items()}, True
+
+    def predict_value(self, obs: dict[str, th.Tensor]) -> th.Tensor:
+        self.batch_sizes.append(len(obs["desired_goal"]))
+        return -th.linalg.norm(obs["desired_goal"] - obs["achieved_goal"], dim=1)
+
+
+class FakeModel:
+    gamma = 0.95
+
+    def __init__(self) -> None:
+        self.policy = FakePolicy()
+
+
+def point_vec_env(n_envs: int = 1, wrap: bool = False) -> DummyVecEnv:
+    return DummyVecEnv([(lambda: HGGGoalWrapper(PointGoalEnv())) if wrap else PointGoalEnv for _ in range(n_envs)])
+
+
+def make_buffer(cls: type = EnergyDynamicBuffer, n_envs: int = 1, wrap: bool = False, **kwargs: Any) -> Any:
+    env = point_vec_env(n_envs, wrap=wrap)
+    return cls(1000, env.observation_space, env.action_space, env, n_envs=n_envs, **kwargs)
+
+
+def add_episode(buffer: Any, achieved: np.ndarray, traj_id: float, offline: bool = False) -> None:
+    """Add one hand-built episode (n_envs=1); ``observation = [traj_id, offline, t, 0]``."""
+    buffer.offline_mode(offline)
+    achieved = np.asarray(achieved, dtype=np.float32)
+    goal = np.full((1, 3), 5.0, dtype=np.float32)
+
+    def obs(step: int) -> dict[str, np.ndarray]:
+        return {
+            "observation": np.array([[traj_id, offline, step, 0.0]], dtype=np.float32),
+            "achieved_goal": achieved[step][None],
+            "desired_goal": goal,
+        }
+
+    for t in range(len(achieved) - 1):
+        done = np.array([t == len(achieved) - 2])
+        buffer.add(obs(t), obs(t + 1), np.zeros((1, 3)), np.array([-1.0]), done, [{}])
+    buffer.offline_mode(False)
+
+
+def line(n_steps: int, dz: float = 0.0, dx: float = 0.0) -> np.ndarray:
+    return np.arange(n_steps + 1)[:, None] * np.array([dx, 0.0, dz])
+
+
+# --------------------------------------------------------------------------- energy
+def test_trajectory_energy_matches_hand_computation():
+    achieved = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.1], [0.0, 0.0, 0.1], [0.04, 0.0, 0.05], [0.04, 0.0, -0.2]])
+    # E_t = m g max(dz, 0) + m |v|^2 / 2 with v = dpos / 0.04
+    e1 = 9.81 * 0.1 + 0.5 * (0.1 / 0.04) ** 2  # 4.106
+    e2 = 9.81 * 0.1  # at rest
+    e3 = 9.81 * 0.05 + 0.5 * ((0.04 / 0.04) ** 2 + (0.05 / 0.04) ** 2)
+    e4 = 0.0 + 0.5 * (0.25 / 0.04) ** 2  # below the start: no potential energy
+    gains = np.diff([0.0, e1, e2, e3, e4])
+    assert trajectory_energy(achieved, clip_energy=np.inf) == pytest.approx(np.clip(gains, 0, None).sum())
+    assert trajectory_energy(achieved, clip_energy=0.5) == pytest.approx(1.5)
+    assert trajectory_energy(achieved, clip_energy=1.0) == pytest.approx(1.0 + (e3 - e2) + 1.0)
+    kinetic_only = trajectory_energy(achieved, w_potential=0.0, clip_energy=np.inf)
+    assert kinetic_only == pytest.approx(0.5 * (0.1 / 0.04) ** 2 + (e3 - 9.81 * 0.05) + (e4 - (e3 - 9.81 * 0.05)))
+    batched = trajectory_energy(np.stack([achieved, achieved[::-1]]), clip_energy=0.5)
+    assert batched.shape == (2,) and batched[0] == pytest.approx(1.5)
+
+    buffer = make_buffer(clip_energy=0.5)
+    add_episode(buffer, achieved, traj_id=0)
+    np.testing.assert_allclose(buffer.trajectory_energies[:4, 0], 1.5, rtol=1e-5)
+
+
+# --------------------------------------------------------------------------- HGG matching
+def test_hgg_cost_matrix_hand_case():
+    pool_achieved = np.array([[[0, 0, 0], [1, 0, 0], [9, 9, 9]], [[0, 1, 0], [0, 2, 0], [0, 0, 0]]], dtype=float)
+    candidates = np.array([[False, True, True], [False, True, False]])
+    values = np.array([[0.0, -5.0, 0.0], [-100.0, 0.0, -100.0]])  # excluded entries must not count
+    cost, best_t = hgg_cost_matrix(
+        pool_achieved[:, 0],
+        pool_achieved,
+        values,
+        candidates,
+        np.zeros((1, 3)),
+        np.array([[1.0, 1.0, 0.0]]),
+        c=3.0,
+        lipschitz=5.0,
+    )
+    # p0: t=1 gives ||(1,1,0)-(1,0,0)|| + 5/5 = 2; p1: 3 * ||(0,1,0)|| + ||(1,1,0)-(0,2,0)|| = 3 + sqrt(2)
+    np.testing.assert_allclose(cost, [[2.0], [3.0 + np.sqrt(2.0)]])
+    np.testing.assert_array_equal(best_t, [[1], [1]])
+
+
+def test_matching_is_optimal_where_greedy_is_not():
+    cost = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [3.0, 6.0, 9.0]])
+    assignment = match_trajectories(cost)
+    np.testing.assert_array_equal(assignment, [2, 1, 0])
+    assert cost[assignment, np.arange(3)].sum() == 10.0
+    # Greedy (cheapest remaining pair first) takes (0,0), (1,1), (2,2): 14.
+    remaining, greedy = cost.copy(), 0.0
+    for _ in range(3):
+        p, k = np.unravel_index(np.argmin(remaining), remaining.shape)
+        greedy += cost[p, k]
+        remaining[p, :], remaining[:, k] = np.inf, np.inf
+    assert greedy == 14.0
+
+    rng = np.random.default_rng(0)
+    rect = rng.random((5, 3))
+    best = min(sum(rect[p, k] for k, p in enumerate(perm)) for perm in itertools.permutations(range(5), 3))
+    assignment = match_trajectories(rect)
+    assert len(set(assignment)) == 3 and rect[assignment, np.arange(3)].sum() == pytest.approx(best)
+
+
+def test_select_hgg_goals_returns_matched_achieved_goals():
+    pool = np.array([[[0, 0, 0], [0.5, 0, 0], [1, 0, 0]], [[0, 0, 0], [0, 0.5, 0], [0, 1, 0]]], dtype=float)
+    candidates = np.array([[False, True, True], [False, True, True]])
+    goals, trajs, steps = select_hgg_goals(
+        pool[:, 0], pool, np.zeros((2, 3)), candidates, np.zeros((2, 3)), np.array([[0, 2.0, 0], [2.0, 0, 0]]), 3.0, 5.0
+    )
+    np.testing.assert_array_equal(trajs, [1, 0])
+    np.testing.assert_array_equal(steps, [2, 2])
+    np.testing.assert_array_equal(goals, [[0, 1, 0], [1, 0, 0]])
+
+
+# --------------------------------------------------------------------------- goal wrapper
+@pytest.mark.parametrize("vec_env_cls", [DummyVecEnv, SubprocVecEnv])
+def test_wrapper_sets_panda_goal_at_reset(vec_env_cls):
+    # fork keeps the workers' start short; the wrapper itself does not depend on the start method.
+    vec_env_kwargs = {"start_method": "fork"} if vec_env_cls is SubprocVecEnv else None
+    env = make_vec_env(PANDA_REACH, 2, wrapper_class=HGGGoalWrapper, vec_env_cls=vec_env_cls, vec_env_kwargs=vec_env_kwargs)
+    try:
+        env.reset()
+        goals = np.array([[0.1, 0.1, 0.2], [-0.1, -0.05, 0.1]])
+        for i in range(2):
+            env.env_method("set_hgg_goals", goals[i : i + 1], indices=[i])
+        obs = env.reset()
+        np.testing.assert_allclose(obs["desired_goal"], goals, atol=1e-6)
+        assert env.env_method("hgg_queue_size") == [0, 0]
+        if vec_env_cls is DummyVecEnv:
+            for i in range(2):
+                target = env.envs[i].unwrapped.task.sim.get_base_position("target")
+                np.testing.assert_allclose(target, goals[i], atol=1e-6)
+        # Reward and termination of panda-gym follow the injected goal.
+        obs, rewards, _, _ = env.step(np.zeros((2, 3)))
+        expected = env.env_method("compute_reward", obs["achieved_goal"], goals, {}, indices=[0])[0]
+        np.testing.assert_array_equal(rewards, expected)
+        # The wrapper reports the real tasks; an empty queue keeps the real goal.
+        real_initial, real_goals = env.env_method("get_recent_tasks", indices=[0])[0]
+        assert len(real_goals) == 2 and not np.allclose(real_goals[-1], goals[0])
+        obs = env.reset()
+        np.testing.assert_allclose(
+            obs["desired_goal"][0], env.env_method("get_recent_tasks", indices=[0])[0][1][-1], atol=1e-6
+        )
+        # A goal already achieved at reset would end the episode at once: it is skipped.
+        assert env.get_attr("n_hgg_resets") == [1, 1]
+        env.env_method("set_hgg_goals", real_initial[-1:], indices=[0])
+        obs = env.reset()
+        assert env.env_method("hgg_queue_size", indices=[0]) == [0] and env.get_attr("n_hgg_resets") == [1, 1]
+        assert not np.allclose(obs["desired_goal"][0], real_initial[-1])
+    finally:
+        env.close()
+
+
+# --------------------------------------------------------------------------- dynamic buffer
+def test_offline_data_retired_oldest_first():
+    buffer = make_buffer(energy_sampling_prob=0.0)
+    for i in range(4):
+        add_episode(buffer, line(5), traj_id=i, offline=True)
+    assert buffer.offline_fraction == 1.0 and not buffer.retired.any()
+    add_episode(buffer, line(5), traj_id=10)
+    np.testing.assert_array_equal(np.flatnonzero(buffer.retired[:, 0]), np.arange(5))
+    add_episode(buffer, line(3), traj_id=11)
+    np.testing.assert_array_equal(np.flatnonzero(buffer.retired[:, 0]), np.arange(8))
+    assert buffer.offline_fraction == pytest.approx(12 / 20)
+    ids = buffer.sample(2000).observations["observation"][:, :3].numpy()
+    offline_steps = ids[ids[:, 0] < 4]
+    assert len(offline_steps) and (offline_steps[:, 0] * 5 + offline_steps[:, 2] >= 8).all()
+    for i in range(12, 15):
+        add_episode(buffer, line(4), traj_id=i)
+    assert buffer.retired[:20, 0].all() and buffer.offline_fraction == 0.0
+    assert (buffer.sample(500).observations["observation"][:, 0] >= 10).all()
+
+    slow = make_buffer(offline_decay_steps=40)
+    for i in range(4):
+        add_episode(slow, line(5), traj_id=i, offline=True)
+    add_episode(slow, line(5), traj_id=10)  # 5 * 20 / 40 -> 2 offline transitions replaced
+    np.testing.assert_array_equal(np.flatnonzero(slow.retired[:, 0]), [0, 1])
+
+    normal = make_buffer(dynamic=False)
+    add_episode(normal, line(5), traj_id=0, offline=True)
+    add_episode(normal, line(20), traj_id=1)
+    assert not normal.retired.any() and normal.offline_fraction == pytest.approx(5 / 25)
+
+
+def test_circular_overwrite_counts_as_replacement():
+    env = point_vec_env()
+    buffer = EnergyDynamicBuffer(30, env.observation_space, env.action_space, env, offline_decay_steps=100)
+    for i in range(4):
+        add_episode(buffer, line(5), traj_id=i, offline=True)
+    add_episode(buffer, line(5), traj_id=10)  # 5 * 20 // 100 = 1 replaced
+    add_episode(buffer, line(5), traj_id=11)  # 2 replaced
+    np.testing.assert_array_equal(np.flatnonzero(buffer.retired[:, 0]), [0, 1])
+    add_episode(buffer, line(5), traj_id=12)  # overwrites rows 0-4: 3 more offline transitions gone, 3 replaced
+    assert not buffer.retired.any() and buffer.n_offline_active == 15
+    assert buffer.offline_fraction == pytest.approx(15 / 30)
+
+
+def test_retirement_order_with_two_envs():
+    buffer = make_buffer(n_envs=2)
+    zeros = {"observation": np.zeros((2, 4)), "achieved_goal": np.zeros((2, 3)), "desired_goal": np.zeros((2, 3))}
+    buffer.offline_mode(True)
+    for t in range(5):
+        buffer.add(zeros, zeros, np.zeros((2, 3)), np.zeros(2), np.array([t == 4, t == 4]), [{}, {}])
+    buffer.offline_mode(False)
+    for t in range(2):  # episode of env 0 ends after 2 steps: 4 online transitions so far
+        buffer.add(zeros, zeros, np.zeros((2, 3)), np.zeros(2), np.array([t == 1, False]), [{}, {}])
+    np.testing.assert_array_equal(
+        buffer.retired[:5], [[True, True], [True, True], [False, False], [False, False], [False, False]]
+    )
+
+
+def observed_share(buffer: Any, column: int, value: float, n_batches: int = 40, batch_size: int = 256) -> tuple[float, float]:
+    shares, reported = [], []
+    for _ in range(n_batches):
+        obs = buffer.sample(batch_size).observations["observation"][:, column].numpy()
+        shares.append(np.mean(obs == value))
+        reported.append(buffer.last_batch_offline_share)
+    return float(np.mean(shares)), float(np.mean(reported))
+
+
+def test_batch_offline_share_follows_parameter():
+    buffer = make_buffer(offline_sample_ratio=0.3, dynamic=False, energy_sampling_prob=0.0)
+    for i in range(4):
+        add_episode(buffer, line(5), traj_id=i, offline=True)
+    for i in range(4):
+        add_episode(buffer, line(5, dz=0.01), traj_id=10 + i)
+    share, reported = observed_share(buffer, column=1, value=1.0)
+    assert share == pytest.approx(0.3, abs=0.01) and reported == pytest.approx(share)
+
+    buffer.offline_sample_ratio = None  # proportional to what is stored: 20 / 40
+    share, _ = observed_share(buffer, column=1, value=1.0)
+    assert share == pytest.approx(0.5, abs=0.03)
+
+    only_offline = make_buffer(offline_sample_ratio=0.3)
+    add_episode(only_offline, line(5), traj_id=0, offline=True)
+    assert observed_share(only_offline, column=1, value=1.0, n_batches=2)[0] == 1.0
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.5, 1.0])
+@pytest.mark.parametrize("rank", [False, True])
+def test_energy_sampling_share(alpha, rank):
+    buffer = make_buffer(energy_sampling_prob=alpha, energy_rank=rank, clip_energy=np.inf)
+    add_episode(buffer, line(4, dz=0.05), traj_id=0)  # short, high energy
+    add_episode(buffer, line(12, dx=0.004), traj_id=1)  # long, low energy
+    energy_a, energy_b = buffer.trajectory_energies[0, 0], buffer.trajectory_energies[4, 0]
+    assert energy_a > 10 * energy_b > 0
+    weight_a, weight_b = (2.0, 1.0) if rank else (energy_a, energy_b)
+    expected = alpha * weight_a / (weight_a + weight_b) + (1 - alpha) * 4 / 16
+    n = 20000
+    share = np.mean(buffer.sample(n).observations["observation"][:, 0].numpy() == 0)
+    assert share == pytest.approx(expected, abs=5 * np.sqrt(expected * (1 - expected) / n) + 1e-3)
+    assert buffer.last_batch_energy_share == pytest.approx(alpha, abs=0.02)
+
+
+# --------------------------------------------------------------------------- persistence
+def assert_same(left: Any, right: Any, path: str = "") -> None:
+    if isinstance(left, AchievedTrajectoryPool):
+        assert_same(vars(left), vars(right), path)
+    elif isinstance(left, np.ndarray):
+        assert isinstance(right, np.ndarray) and left.dtype == right.dtype, path
+        np.testing.assert_array_equal(left, right, err_msg=path)
+    elif isinstance(left, dict):
+        assert left.keys() == right.keys(), path
+        for key in left:
+            assert_same(left[key], right[key], f"{path}.{key}")
+    else:
+        assert left == right, path
+
+
+def test_save_load_round_trip(tmp_path):
+    buffer = make_buffer(wrap=True, hgg=True, hgg_pool_size=6, hgg_n_tasks=2)
+    model = FakeModel()
+    model.policy.unpicklable = lambda: None  # type: ignore[attr-defined]
+    buffer.attach_model(model)
+    rng = np.random.default_rng(1)
+    for i in range(4):
+        add_episode(buffer, rng.random((6, 3)), traj_id=i, offline=True)
+    buffer.env.reset()
+    for i in range(3):
+        add_episode(buffer, rng.random((4 + i, 3)), traj_id=10 + i)
+        buffer.env.reset()
+    assert buffer.retired.any() and buffer.hgg_pool.size == 6 and buffer.n_hgg_updates >= 1
+
+    save_to_pkl(tmp_path / "buffer.pkl", buffer)
+    loaded = load_from_pkl(tmp_path / "buffer.pkl")
+    assert loaded.env is None and loaded.model is None
+    state = {key: value for key, value in vars(buffer).items() if key not in ("env", "_model", "_cache", "device")}
+    assert_same(state, {key: value for key, value in vars(loaded).items() if key in state})
+    assert set(state) | {"env", "_model", "_cache", "device"} == set(vars(loaded))
+    loaded.set_env(point_vec_env(wrap=True))
+    loaded.attach_model(FakeModel())
+    assert loaded.sample(32).observations["observation"].shape == (32, 4)
+
+
+# --------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"hgg": True, "hgg_c": 0.0}, "hgg_c"),
+        ({"hgg": True, "hgg_L": -1.0}, "hgg_L"),
+        ({"hgg": True, "hgg_n_tasks": 20, "hgg_pool_size": 10}, "hgg_n_tasks"),
+        ({"energy_sampling_prob": 1.5}, "energy_sampling_prob"),
+        ({"energy_sampling_prob": -0.1}, "energy_sampling_prob"),
+        ({"offline_sample_ratio": 1.2}, "offline_sample_ratio"),
+        ({"clip_energy": -0.1}, "clip_energy"),
+        ({"energy_temperature": 0.0}, "energy_temperature"),
+    ],
+)
+def test_bad_parameters_raise(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        make_buffer(wrap=True, **kwargs)
+
+
+def test_bad_environment_raises():
+    env = point_vec_env()
+    with pytest.raises(ValueError, match="HGGGoalWrapper"):
+        HerHggReplayBuffer(100, env.observation_space, env.action_space, env, hgg=True)
+    no_reward = DummyVecEnv([NoRewardEnv])
+    with pytest.raises(ValueError, match="compute_reward"):
+        HerHggReplayBuffer(100, no_reward.observation_space, no_reward.action_space, no_reward)
+    with pytest.raises(ValueError, match="Dict"):
+        HerHggReplayBuffer(100, spaces.Box(-1, 1, (3,)), env.action_space, env)
+    loaded = make_buffer(HerHggReplayBuffer, wrap=True, hgg=True)
+    loaded.env = None
+    with pytest.raises(ValueError, match="HGGGoalWrapper"):
+        loaded.set_env(env)
+
+
+# --------------------------------------------------------------------------- with SB3 algorithms
+def sac(env: Any, buffer_class: type, **buffer_kwargs: Any) -> SAC:
+    return SAC(
+        "MultiInputPolicy",
+        env,
+        learning_starts=60,
+        batch_size=32,
+        policy_kwargs={"net_arch": [16]},
+        replay_buffer_class=buffer_class,
+        replay_buffer_kwargs=buffer_kwargs,
+        seed=0,
+        device="cpu",
+    )
+
+
+def test_sac_learns_with_her_hgg_buffer():
+    model = sac(make_vec_env(PANDA_REACH, n_envs=1), HerHggReplayBuffer)
+    model.learn(200)
+    assert model.replay_buffer.last_batch_offline_share == 0.0 and model.replay_buffer.offline_fraction == 0.0
+
+
+def test_sac_with_dynamic_buffer_and_offline_data():
+    model = sac(make_vec_env(PANDA_REACH, n_envs=1), EnergyDynamicBuffer, offline_sample_ratio=0.5, offline_decay_steps=1000)
+    buffer, env = model.replay_buffer, model.env
+    buffer.offline_mode(True)
+    obs = env.reset()
+    for _ in range(100):
+        action = np.array([env.action_space.sample()])
+        next_obs, reward, done, infos = env.step(action)
+        stored_next = infos[0]["terminal_observation"] if done[0] else next_obs
+        stored_next = {key: np.asarray(value).reshape(1, -1) for key, value in stored_next.items()}
+        buffer.add(obs, stored_next, action, reward, done, infos)
+        obs = next_obs
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "the last trajectory will be truncated": intended
+        buffer.truncate_last_trajectory()
+    buffer.offline_mode(False)
+    assert buffer.offline_fraction == 1.0
+    model.learn(300)
+    # Episodes last at most 50 steps: the last retirement saw 250 to 300 of the 1000 online steps.
+    assert 25 <= buffer.retired.sum() <= 30 and 0.0 < buffer.offline_fraction < 1.0
+    assert buffer.last_batch_offline_share == pytest.approx(0.5, abs=0.2)
+
+
+def test_hgg_without_model_raises_with_sac():
+    env = make_vec_env(PANDA_REACH, n_envs=1, wrapper_class=HGGGoalWrapper)
+    model = sac(env, HerHggReplayBuffer, hgg=True, hgg_pool_size=4, hgg_n_tasks=2)
+    with pytest.raises(RuntimeError, match="predict_value"):
+        model.learn(200)
+
+
+def test_hgg_goals_reach_the_environments():
+    env = make_vec_env(PANDA_REACH, n_envs=2, wrapper_class=HGGGoalWrapper)
+    model = sac(env, EnergyDynamicBuffer, hgg=True, hgg_pool_size=8, hgg_n_tasks=4, hgg_update_interval=4)
+    buffer = model.replay_buffer
+    fake = FakeModel()
+    buffer.attach_model(fake)
+    model.learn(600)
+    assert buffer.n_hgg_updates >= 2 and buffer.last_hgg_goals.shape == (4, 3)
+    # Goals are achieved goals ag_t (t >= 1) of stored episodes, i.e. stored next achieved goals.
+    candidates = buffer.next_observations["achieved_goal"][: buffer.pos].reshape(-1, 3)
+    for goal in buffer.last_hgg_goals:
+        assert np.isclose(candidates, goal).all(axis=1).any()
+    # All candidates of an update are valued in a single predict_value call.
+    assert len(fake.policy.batch_sizes) == buffer.n_hgg_updates
+    assert sum(wrapper.n_hgg_resets for wrapper in env.envs) >= 1
