@@ -1,0 +1,138 @@
+"""Named experiment configurations of the results grid (paper Fig. 5-8 and the headline).
+
+Each configuration is a function of the seed that builds the model and the callbacks to run before
+learning (e.g. the PD-expert pre-fill). Budgets count environment steps *including* offline steps.
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from sb3_contrib import TQC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.her import HerReplayBuffer
+
+from sb3_qtopt import EnergyDynamicBuffer, HerHggReplayBuffer, HGGGoalWrapper, QTOpt
+
+
+@dataclass
+class Experiment:
+    """
+    One configuration of the grid.
+
+    :param env_id: Environment id.
+    :param budget: Environment steps in total, offline steps included.
+    :param algo: ``"qtopt"`` or ``"tqc"``.
+    :param buffer: ``"her"`` (SB3 HER), ``"normal"`` (HerHggReplayBuffer holding offline + online data)
+        or ``"dynamic"`` (EnergyDynamicBuffer).
+    :param hgg: Use Hindsight Goal Generation.
+    :param offline_steps: PD-expert offline steps (0: online only).
+    :param offline_mode: PD data mixture preset.
+    :param eval_freq: Online environment steps between evaluations.
+    :param model_kwargs: Extra keyword arguments of the algorithm.
+    :param buffer_kwargs: Extra keyword arguments of the replay buffer.
+    :param description: What the configuration stands for in the paper.
+    """
+
+    env_id: str
+    budget: int
+    algo: str = "qtopt"
+    buffer: str = "dynamic"
+    hgg: bool = False
+    offline_steps: int = 30_000
+    offline_mode: str = "paper"
+    eval_freq: int = 5_000
+    model_kwargs: dict[str, Any] = field(default_factory=dict)
+    buffer_kwargs: dict[str, Any] = field(default_factory=dict)
+    description: str = ""
+
+
+QTOPT_KWARGS: dict[str, Any] = dict(
+    learning_rate=1e-3,
+    batch_size=256,
+    gamma=0.95,
+    tau=0.005,
+    learning_starts=1_000,
+    exploration_epsilon=0.2,
+    policy_kwargs=dict(net_arch=[256, 256]),
+)
+# sb3-contrib's zoo HER defaults use batch 2048 and 3x512 nets: far too slow on 2 CPU cores, so the
+# baseline keeps the zoo's gamma/tau/lr/HER settings with the same network and batch as QTOpt.
+TQC_KWARGS: dict[str, Any] = dict(
+    learning_rate=1e-3,
+    batch_size=256,
+    gamma=0.95,
+    tau=0.05,
+    learning_starts=1_000,
+    policy_kwargs=dict(net_arch=[256, 256], n_critics=2),
+)
+DYNAMIC_KWARGS: dict[str, Any] = dict(energy_sampling_prob=0.25, clip_energy=0.5, offline_sample_ratio=0.2)
+
+PICK = "PandaPickAndPlace-v3"
+PUSH = "PandaPush-v3"
+BUDGET = 150_000
+ABLATION_BUDGET = 60_000
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "pickplace_full_her": Experiment(PICK, BUDGET, description="headline: PD 30k + dynamic buffer + HER + EBP"),
+    "pickplace_full_hgg": Experiment(PICK, BUDGET, hgg=True, description="headline: PD 30k + dynamic buffer + HGG + EBP"),
+    "pickplace_tqc_her": Experiment(PICK, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="TQC + HER"),
+    "push_full_her": Experiment(PUSH, BUDGET, description="PD 30k + dynamic buffer + HER + EBP"),
+    "push_tqc_her": Experiment(PUSH, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="TQC + HER"),
+    # Fig. 5
+    "fig5_online": Experiment(PICK, ABLATION_BUDGET, buffer="her", offline_steps=0, description="online-only QT-Opt"),
+    "fig5_normal": Experiment(PICK, ABLATION_BUDGET, buffer="normal", description="normal buffer, offline + online"),
+    # Fig. 6
+    "fig6_paper_mix": Experiment(PICK, ABLATION_BUDGET, description="dynamic, paper PD mixture"),
+    "fig6_pd_episode": Experiment(PICK, ABLATION_BUDGET, offline_mode="pd_episode", description="dynamic, PD per episode"),
+    "fig6_random": Experiment(PICK, ABLATION_BUDGET, offline_mode="random", description="dynamic, random bootstrap"),
+    # Fig. 7
+    "fig7_her_dynamic": Experiment(PICK, ABLATION_BUDGET, description="HER + dynamic"),
+    "fig7_hgg_dynamic": Experiment(PICK, ABLATION_BUDGET, hgg=True, description="HGG + dynamic"),
+    "fig7_her_normal": Experiment(PICK, ABLATION_BUDGET, buffer="normal", description="HER + normal"),
+    "fig7_hgg_normal": Experiment(PICK, ABLATION_BUDGET, buffer="normal", hgg=True, description="HGG + normal"),
+    # Fig. 8
+    "fig8_30k": Experiment(PICK, ABLATION_BUDGET, description="30k offline steps"),
+    "fig8_10k": Experiment(PICK, ABLATION_BUDGET, offline_steps=10_000, description="10k offline steps"),
+}
+
+
+def build(experiment: Experiment, seed: int) -> tuple[BaseAlgorithm, list[BaseCallback]]:
+    """
+    Build the model and its pre-learning callbacks for one run.
+
+    :param experiment: The configuration.
+    :param seed: Random seed of the run.
+    :return: The model and the callbacks to pass to ``learn()``.
+    """
+    from sb3_qtopt.experts import PDExpertCallback
+
+    wrapper = HGGGoalWrapper if experiment.hgg else None
+    env = make_vec_env(experiment.env_id, n_envs=1, seed=seed, wrapper_class=wrapper)
+    buffer_size = experiment.budget + 1_000
+    if experiment.buffer == "her":
+        buffer_class: type = HerReplayBuffer
+        buffer_kwargs: dict[str, Any] = {}
+    elif experiment.buffer == "normal":
+        buffer_class, buffer_kwargs = HerHggReplayBuffer, {"hgg": experiment.hgg}
+    else:
+        buffer_class, buffer_kwargs = EnergyDynamicBuffer, {"hgg": experiment.hgg, **DYNAMIC_KWARGS}
+    buffer_kwargs = {"n_sampled_goal": 4, "goal_selection_strategy": "future", **buffer_kwargs, **experiment.buffer_kwargs}
+
+    algo_class: Callable[..., BaseAlgorithm]
+    algo_class, kwargs = (QTOpt, QTOPT_KWARGS) if experiment.algo == "qtopt" else (TQC, TQC_KWARGS)
+    model = algo_class(
+        "MultiInputPolicy",
+        env,
+        buffer_size=buffer_size,
+        replay_buffer_class=buffer_class,
+        replay_buffer_kwargs=buffer_kwargs,
+        seed=seed,
+        **{**kwargs, **experiment.model_kwargs},
+    )
+    callbacks: list[BaseCallback] = []
+    if experiment.offline_steps > 0:
+        callbacks.append(PDExpertCallback(n_offline_steps=experiment.offline_steps, mode=experiment.offline_mode, seed=seed))
+    return model, callbacks

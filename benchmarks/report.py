@@ -1,0 +1,121 @@
+"""Turn ``benchmarks/results/<config>/<seed>.csv`` into learning-curve PNGs and a markdown table.
+
+For each figure group, one PNG with two panels: success rate against environment steps (offline steps
+included) and against wall-clock time; lines are the mean over seeds with a 95% t-interval.
+
+Example::
+
+    python benchmarks/report.py            # writes benchmarks/results/*.png and results.md
+"""
+
+import argparse
+import csv
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+RESULTS = Path(__file__).parent / "results"
+GROUPS = {
+    "headline_pickplace": ["pickplace_full_her", "pickplace_full_hgg", "pickplace_tqc_her"],
+    "headline_push": ["push_full_her", "push_tqc_her"],
+    "fig5": ["fig5_online", "fig5_normal"],
+    "fig6": ["fig6_paper_mix", "fig6_pd_episode", "fig6_random"],
+    "fig7": ["fig7_her_dynamic", "fig7_hgg_dynamic", "fig7_her_normal", "fig7_hgg_normal"],
+    "fig8": ["fig8_30k", "fig8_10k"],
+}
+
+
+def load_runs(config: str) -> dict[int, dict[str, np.ndarray]]:
+    """Read every seed's CSV of a configuration into arrays."""
+    runs = {}
+    for path in sorted((RESULTS / config).glob("*.csv")):
+        rows = list(csv.DictReader(path.open()))
+        if rows:
+            runs[int(path.stem)] = {key: np.array([float(r[key] or "nan") for r in rows]) for key in rows[0]}
+    return runs
+
+
+def mean_interval(values: np.ndarray) -> tuple[float, float]:
+    """Mean and half-width of the 95% t-interval over seeds (0 for a single seed)."""
+    mean = float(np.mean(values))
+    if len(values) < 2:
+        return mean, 0.0
+    return mean, float(stats.t.ppf(0.975, len(values) - 1) * stats.sem(values))
+
+
+def aligned(runs: dict[int, dict[str, np.ndarray]], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """Success rates of all seeds over their common evaluation points."""
+    length = min(len(run["success_rate"]) for run in runs.values())
+    x = np.mean([run[key][:length] for run in runs.values()], axis=0)
+    y = np.array([run["success_rate"][:length] for run in runs.values()])
+    return x, y
+
+
+def plot_group(name: str, configs: list[str]) -> Path | None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    present = {config: load_runs(config) for config in configs}
+    present = {config: runs for config, runs in present.items() if runs}
+    if not present:
+        return None
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for config, runs in present.items():
+        for axis, key, label in ((axes[0], "env_steps", "env steps (offline included)"), (axes[1], "wall_s", "wall s")):
+            x, y = aligned(runs, key)
+            mean = y.mean(axis=0)
+            if len(y) > 1:
+                half = stats.t.ppf(0.975, len(y) - 1) * stats.sem(y, axis=0)
+                axis.fill_between(x, mean - half, mean + half, alpha=0.2)
+            axis.plot(x, mean, label=f"{config} (n={len(y)})")
+            axis.set_xlabel(label)
+            axis.set_ylabel("success rate (50 test episodes)")
+            axis.set_ylim(-0.02, 1.02)
+            axis.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    figure.suptitle(name)
+    figure.tight_layout()
+    path = RESULTS / f"{name}.png"
+    figure.savefig(path, dpi=90)
+    plt.close(figure)
+    return path
+
+
+def table() -> str:
+    lines = [
+        "| configuration | seeds | env steps | final success (mean ± 95% CI) | best success | wall time per run (s) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for config in sorted(p.name for p in RESULTS.iterdir() if p.is_dir()):
+        runs = load_runs(config)
+        if not runs:
+            continue
+        finals = np.array([run["success_rate"][-1] for run in runs.values()])
+        bests = np.array([run["success_rate"].max() for run in runs.values()])
+        steps = [int(run["env_steps"][-1]) for run in runs.values()]
+        walls = [run["wall_s"][-1] for run in runs.values()]
+        mean, half = mean_interval(finals)
+        done = sum((RESULTS / config / f"{seed}.done").exists() for seed in runs)
+        lines.append(
+            f"| {config} | {len(runs)} ({done} finished) | {min(steps)}-{max(steps)} | {mean:.2f} ± {half:.2f} | "
+            f"{bests.mean():.2f} | {np.mean(walls):.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.parse_args()
+    images = [path for name, configs in GROUPS.items() if (path := plot_group(name, configs))]
+    markdown = table()
+    (RESULTS / "results.md").write_text(markdown + "\n")
+    print(markdown)
+    for image in images:
+        print(f"wrote {image}")
+
+
+if __name__ == "__main__":
+    main()
