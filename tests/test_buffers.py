@@ -491,3 +491,30 @@ def test_hgg_goals_reach_the_environments():
     # All candidates of an update are valued in a single predict_value call.
     assert len(fake.policy.batch_sizes) == buffer.n_hgg_updates
     assert sum(wrapper.n_hgg_resets for wrapper in env.envs) >= 1
+
+
+def test_samples_carry_the_next_stored_action():
+    buffer = make_buffer(HerHggReplayBuffer)
+    goal = np.full((1, 3), 5.0, dtype=np.float32)
+    lengths = {1.0: 4, 2.0: 6}
+    for traj_id, length in lengths.items():
+        for t in range(length):
+
+            def obs(step: int, traj_id: float = traj_id) -> dict[str, np.ndarray]:
+                return {
+                    "observation": np.array([[traj_id, 0.0, step, 0.0]], dtype=np.float32),
+                    "achieved_goal": np.zeros((1, 3), dtype=np.float32),
+                    "desired_goal": goal,
+                }
+
+            action = np.array([[traj_id / 10, t / 10, 0.0]])
+            buffer.add(obs(t), obs(t + 1), action, np.array([-1.0]), np.array([t == length - 1]), [{}])
+    batch = buffer.sample(512)
+    traj = batch.observations["observation"][:, 0].numpy()
+    step = batch.observations["observation"][:, 2].numpy()
+    last = np.array([lengths[float(k)] - 1 for k in traj])
+    expected_step = np.minimum(step + 1, last)
+    np.testing.assert_allclose(batch.next_actions[:, 1].numpy(), expected_step / 10, atol=1e-6)
+    np.testing.assert_allclose(batch.next_actions[:, 0].numpy(), traj / 10, atol=1e-6)
+    np.testing.assert_allclose(batch.actions[:, 1].numpy(), step / 10, atol=1e-6)
+    assert (step == last).any() and (step < last).any()

@@ -242,3 +242,12 @@ def test_stream_save_load(reach_env):
     loaded = QTOpt.load(buffer, env=reach_env)
     obs, _ = reach_env.reset(seed=3)
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+
+
+def test_load_without_env(tmp_path):
+    # As in SB3, only HER buffers need the env at load time; a Box env's model loads alone.
+    model = QTOpt("MlpPolicy", "Pendulum-v1", policy_kwargs=TINY_NET)
+    model.save(tmp_path / "qtopt")
+    loaded = QTOpt.load(tmp_path / "qtopt")
+    obs = np.array([0.5, -0.5, 0.1], dtype=np.float32)
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])

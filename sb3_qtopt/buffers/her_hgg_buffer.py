@@ -1,11 +1,10 @@
 """HER replay buffer with offline markers and optional Hindsight Goal Generation (HGG)."""
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.type_aliases import DictReplayBufferSamples
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
@@ -14,6 +13,24 @@ from sb3_qtopt.buffers.hgg import AchievedTrajectoryPool, select_hgg_goals
 from sb3_qtopt.buffers.wrappers import HGGGoalWrapper
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+
+
+class GoalReplayBufferSamples(NamedTuple):
+    """
+    ``DictReplayBufferSamples`` plus the action stored at the next step of the same episode.
+
+    ``next_actions`` lets a CEM maximiser score the behaviour policy's next action as one more
+    candidate for ``max_a Q(s', a)``; at the last step of an episode it repeats ``actions``
+    (its value is masked by ``dones`` or only a lower bound after a time-out).
+    """
+
+    observations: dict[str, th.Tensor]
+    actions: th.Tensor
+    next_observations: dict[str, th.Tensor]
+    dones: th.Tensor
+    rewards: th.Tensor
+    discounts: th.Tensor | None = None
+    next_actions: th.Tensor | None = None
 
 
 class HerHggReplayBuffer(HerReplayBuffer):
@@ -308,7 +325,7 @@ class HerHggReplayBuffer(HerReplayBuffer):
             )
         return np.unravel_index(np.random.choice(valid, size=batch_size, replace=True), self.ep_length.shape)
 
-    def sample(self, batch_size: int, env: VecNormalize | None = None) -> DictReplayBufferSamples:  # type: ignore[override]
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> GoalReplayBufferSamples:  # type: ignore[override]
         """
         Sample a batch and relabel part of it with HER (``her_ratio`` of the batch gets new goals).
 
@@ -327,7 +344,7 @@ class HerHggReplayBuffer(HerReplayBuffer):
         virtual_env_indices, real_env_indices = np.split(env_indices, [nb_virtual])
         real_data = self._get_real_samples(real_batch_indices, real_env_indices, env)
         virtual_data = self._get_virtual_samples(virtual_batch_indices, virtual_env_indices, env)
-        return DictReplayBufferSamples(
+        return GoalReplayBufferSamples(
             observations={
                 key: th.cat((real_data.observations[key], virtual_data.observations[key])) for key in real_data.observations
             },
@@ -338,7 +355,19 @@ class HerHggReplayBuffer(HerReplayBuffer):
             },
             dones=th.cat((real_data.dones, virtual_data.dones)),
             rewards=th.cat((real_data.rewards, virtual_data.rewards)),
+            next_actions=self.to_torch(
+                self._next_actions(
+                    np.concatenate([real_batch_indices, virtual_batch_indices]),
+                    np.concatenate([real_env_indices, virtual_env_indices]),
+                )
+            ),
         )
+
+    def _next_actions(self, batch_indices: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        """Stored action of the following step of the same episode (the transition's own at episode ends)."""
+        last = (self.ep_start[batch_indices, env_indices] + self.ep_length[batch_indices, env_indices] - 1) % self.buffer_size
+        following = np.where(batch_indices == last, batch_indices, (batch_indices + 1) % self.buffer_size)
+        return self.actions[following, env_indices]
 
     # ----------------------------------------------------------------- HGG
     def update_hgg_goals(self) -> bool:

@@ -228,7 +228,7 @@ class QTOptPolicy(BasePolicy):
             q_values = th.cat(self.critic(obs, actions), dim=1)
         return q_values.min(dim=1).values
 
-    def target_q_values(self, next_obs: PyTorchObs) -> th.Tensor:
+    def target_q_values(self, next_obs: PyTorchObs, candidates: th.Tensor | None = None) -> th.Tensor:
         """
         Clipped double-Q estimate of ``max_a Q(s', a)`` (Equation 4).
 
@@ -236,10 +236,12 @@ class QTOptPolicy(BasePolicy):
         all heads of the Polyak target and the lagged target networks.
 
         :param next_obs: Batch of next observations.
+        :param candidates: Optional actions ``(batch, k, action_dim)`` scored by the CEM next to its samples
+            (e.g. the data's next actions).
         :return: Next-state values ``(batch, 1)``.
         """
         next_actions, _ = self.cem_argmax(
-            self.critic_target, next_obs, self.target_cem_config, bfloat16=self.target_cem_bfloat16
+            self.critic_target, next_obs, self.target_cem_config, candidates=candidates, bfloat16=self.target_cem_bfloat16
         )
         estimates = th.cat(self.critic_target(next_obs, next_actions) + self.critic_lagged(next_obs, next_actions), dim=1)
         return estimates.min(dim=1, keepdim=True).values

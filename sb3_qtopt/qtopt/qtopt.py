@@ -20,9 +20,9 @@ from stable_baselines3.common.type_aliases import (
     Schedule,
 )
 from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
-from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
+from sb3_qtopt.buffers.her_hgg_buffer import GoalReplayBufferSamples, HerHggReplayBuffer
 from sb3_qtopt.qtopt.cem import CEMConfig
 from sb3_qtopt.qtopt.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, QTOptPolicy
 
@@ -30,19 +30,6 @@ SelfQTOpt = TypeVar("SelfQTOpt", bound="QTOpt")
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 LOSSES = {"huber": F.smooth_l1_loss, "mse": F.mse_loss}
-
-
-def default_goal_buffer_class() -> type[ReplayBuffer]:
-    """
-    Replay buffer used for goal-conditioned ``Dict`` environments when none is given.
-
-    :return: ``HerHggReplayBuffer`` when the buffers package is available, else SB3's ``HerReplayBuffer``.
-    """
-    try:
-        from sb3_qtopt.buffers import HerHggReplayBuffer
-    except ImportError:  # pragma: no cover - the buffers package ships with this one
-        return HerReplayBuffer
-    return HerHggReplayBuffer
 
 
 class QTOpt(OffPolicyAlgorithm):
@@ -86,6 +73,10 @@ class QTOpt(OffPolicyAlgorithm):
     :param target_cem_samples: CEM samples for the Bellman targets (``None``: same as ``cem_samples``).
     :param target_cem_elites: CEM elites for the Bellman targets (``None``: same as ``cem_elites``).
     :param target_cem_iterations: CEM iterations for the Bellman targets (``None``: same as ``cem_iterations``).
+    :param next_action_candidates: When the replay buffer returns ``next_actions`` (the stored action of the
+        next step, as :class:`~sb3_qtopt.buffers.HerHggReplayBuffer` does), score it as one more candidate of
+        the target CEM: the max can only get closer to the true one, and with expert data the expert's next
+        action is often the best there is.
     :param policy_kwargs: Additional arguments to be passed to the policy on creation.
     :param stats_window_size: Window size for the rollout logging.
     :param tensorboard_log: The log location for tensorboard (if None, no logging).
@@ -129,6 +120,7 @@ class QTOpt(OffPolicyAlgorithm):
         target_cem_samples: int | None = 16,
         target_cem_elites: int | None = 4,
         target_cem_iterations: int | None = 1,
+        next_action_candidates: bool = True,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -178,10 +170,12 @@ class QTOpt(OffPolicyAlgorithm):
             sde_support=False,
             support_multi_env=True,
         )
-        self._check_action_space()
+        if self.env is not None:
+            self._check_action_space()
         self.exploration_epsilon = exploration_epsilon
         self.lagged_target_interval = lagged_target_interval
         self.loss = loss
+        self.next_action_candidates = next_action_candidates
         self.policy_kwargs.update(
             n_critics=n_critics,
             cem_samples=cem_samples,
@@ -191,8 +185,8 @@ class QTOpt(OffPolicyAlgorithm):
             target_cem_elites=target_cem_elites,
             target_cem_iterations=target_cem_iterations,
         )
-        if self.replay_buffer_class is None and self._is_goal_env():
-            self.replay_buffer_class = default_goal_buffer_class()
+        if self.replay_buffer_class is None and self.env is not None and self._is_goal_env():
+            self.replay_buffer_class = HerHggReplayBuffer
             self.replay_buffer_kwargs = {"n_sampled_goal": 4, "goal_selection_strategy": "future", **self.replay_buffer_kwargs}
 
         if _init_setup_model:
@@ -294,7 +288,7 @@ class QTOpt(OffPolicyAlgorithm):
         self.logger.record("train/target_q_mean", np.mean(target_means))
         self._record_buffer_stats()
 
-    def td_target(self, replay_data: ReplayBufferSamples | DictReplayBufferSamples) -> th.Tensor:
+    def td_target(self, replay_data: ReplayBufferSamples | DictReplayBufferSamples | GoalReplayBufferSamples) -> th.Tensor:
         """
         Clipped double-Q TD target ``r + gamma * (1 - done) * min(Q_target, Q_lagged)(s', a*)`` (Equation 4).
 
@@ -303,7 +297,9 @@ class QTOpt(OffPolicyAlgorithm):
         """
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
         with th.no_grad():
-            next_values = self.policy.target_q_values(replay_data.next_observations)
+            next_actions = getattr(replay_data, "next_actions", None) if self.next_action_candidates else None
+            candidates = None if next_actions is None else next_actions[:, None, :]
+            next_values = self.policy.target_q_values(replay_data.next_observations, candidates)
             return replay_data.rewards + (1 - replay_data.dones) * discounts * next_values
 
     def _record_buffer_stats(self) -> None:

@@ -1,0 +1,117 @@
+# QT-Opt hyperparameters for rl-zoo3: python -m rl_zoo3.train --algo qtopt --env PandaReach-v3
+#
+# Installed with sb3-qtopt and read by default for `--algo qtopt` (`-conf FILE` replaces it,
+# `-params key:value` overrides single entries). This file is the canonical copy: regular installs
+# ship a copy inside zoo_plugin/, editable installs read this one.
+#
+# As in rl-zoo3's own files, the replay_buffer_class / replay_buffer_kwargs / policy_kwargs strings
+# are evaluated by the zoo; QTOpt, HerHggReplayBuffer, EnergyDynamicBuffer, HGGGoalWrapper,
+# PDExpertCallback and the sb3_qtopt package can be named there without an import.
+# env_wrapper and callback take dotted import paths.
+
+# Any other environment (Box observations; goal-conditioned Dict envs need their own entry,
+# see PandaReach-v3, or -params policy:"'MultiInputPolicy'").
+default:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+
+# Solves in a few thousand steps on a CPU (README quick start). HER only: no HGG (the goals are
+# already easy to reach) and no expert data.
+PandaReach-v3:
+  # success: TBD
+  n_timesteps: 5000
+  policy: 'MultiInputPolicy'
+  buffer_size: 100000
+  batch_size: 256
+  learning_rate: !!float 1e-3
+  learning_starts: 200
+  gamma: 0.95
+  tau: 0.05
+  exploration_epsilon: 0.1
+  lagged_target_interval: 500
+  n_critics: 2
+  cem_samples: 64
+  cem_elites: 6
+  cem_iterations: 2
+  target_cem_samples: 16
+  target_cem_elites: 4
+  target_cem_iterations: 1
+  replay_buffer_class: HerHggReplayBuffer
+  replay_buffer_kwargs: "dict(
+    goal_selection_strategy='future',
+    n_sampled_goal=4,
+  )"
+  policy_kwargs: "dict(net_arch=[64, 64])"
+
+# Object tasks: QT-Opt + HER + HGG (Ren et al., 2019). HGG sets the training episodes' goals
+# through HGGGoalWrapper; evaluation episodes keep their real goals (the wrapper's goal queue is only
+# filled by the training buffer).
+PandaPush-v3: &her-defaults
+  # success: TBD
+  n_timesteps: !!float 1e6
+  policy: 'MultiInputPolicy'
+  buffer_size: 1000000
+  batch_size: 512
+  learning_rate: !!float 1e-3
+  learning_starts: 1000
+  gamma: 0.95
+  tau: 0.05
+  exploration_epsilon: 0.2
+  lagged_target_interval: 1000
+  n_critics: 2
+  cem_samples: 64
+  cem_elites: 6
+  cem_iterations: 2
+  target_cem_samples: 32
+  target_cem_elites: 4
+  target_cem_iterations: 2
+  env_wrapper: sb3_qtopt.buffers.HGGGoalWrapper
+  replay_buffer_class: HerHggReplayBuffer
+  replay_buffer_kwargs: "dict(
+    goal_selection_strategy='future',
+    n_sampled_goal=4,
+    hgg=True,
+    hgg_c=3.0,
+    hgg_L=5.0,
+  )"
+  policy_kwargs: "dict(net_arch=[256, 256, 256])"
+
+PandaSlide-v3:
+  <<: *her-defaults
+  # success: TBD
+  n_timesteps: !!float 3e6
+
+# The paper's full method: PD-expert offline data, the dynamic offline/online buffer with
+# energy-based prioritisation (EBP), HER and HGG.
+PandaPickAndPlace-v3:
+  <<: *her-defaults
+  # success: TBD
+  n_timesteps: !!float 1e6
+  replay_buffer_class: EnergyDynamicBuffer
+  replay_buffer_kwargs: "dict(
+    goal_selection_strategy='future',
+    n_sampled_goal=4,
+    hgg=True,
+    hgg_c=3.0,
+    hgg_L=5.0,
+    energy_sampling_prob=0.25,
+    clip_energy=0.5,
+    energy_temperature=1.0,
+    dynamic=True,
+    offline_sample_ratio=0.2,
+  )"
+  callback:
+    - sb3_qtopt.experts.PDExpertCallback:
+        n_offline_steps: 10000
+
+# Two blocks, two goal markers: HGGGoalWrapper only moves panda-gym's single "target" marker, so
+# HER without HGG here.
+PandaStack-v3:
+  <<: *her-defaults
+  # success: TBD
+  n_timesteps: !!float 3e6
+  env_wrapper: null
+  replay_buffer_kwargs: "dict(
+    goal_selection_strategy='future',
+    n_sampled_goal=4,
+  )"
