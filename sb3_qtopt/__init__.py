@@ -1,7 +1,19 @@
 """sb3-qtopt: QT-Opt for Stable-Baselines3 with hindsight goals, energy-based prioritisation and PD-expert data."""
 
 from sb3_qtopt.buffers import EnergyDynamicBuffer, HerHggReplayBuffer, HGGGoalWrapper
+from sb3_qtopt.common.callbacks import OfflinePretrainCallback
+from sb3_qtopt.experts import OfflineDataset, PDExpertCallback, PDMixture
 from sb3_qtopt.qtopt import QTOpt
 from sb3_qtopt.version import __version__
 
-__all__ = ["EnergyDynamicBuffer", "HGGGoalWrapper", "HerHggReplayBuffer", "QTOpt", "__version__"]
+__all__ = [
+    "EnergyDynamicBuffer",
+    "HGGGoalWrapper",
+    "HerHggReplayBuffer",
+    "OfflineDataset",
+    "OfflinePretrainCallback",
+    "PDExpertCallback",
+    "PDMixture",
+    "QTOpt",
+    "__version__",
+]

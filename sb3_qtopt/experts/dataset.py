@@ -1,0 +1,308 @@
+"""Offline dataset of whole episodes: ``.npz`` storage and replay into SB3 replay buffers."""
+
+import json
+import os
+import warnings
+import zipfile
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.buffers import ReplayBuffer
+
+from sb3_qtopt.experts.mixture import EPISODE_KINDS, FAILURE_MODES
+
+FORMAT_NAME = "sb3_qtopt.offline_dataset"
+FORMAT_VERSION = 1
+
+# A batch of transitions for ``ReplayBuffer.add``: obs, next_obs, actions, rewards, dones, infos
+TransitionBatch = tuple[dict[str, np.ndarray], dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]
+
+
+@dataclass
+class OfflineDataset:
+    """
+    Whole episodes of offline data, stored episode after episode.
+
+    Every episode of ``T`` steps contributes ``T`` transitions and ``T + 1`` observations
+    (``o_0 ... o_T``, the last one being the terminal observation), so ``next_obs`` of a step is
+    simply the following observation row.
+
+    :param env_id: Id of the environment the data comes from.
+    :param observations: Observation arrays per key, shape ``(n_steps + n_episodes, *obs_shape)``.
+    :param actions: Actions in the buffer's scaled ``[-1, 1]`` convention, shape ``(n_steps, action_dim)``.
+    :param rewards: Rewards, shape ``(n_steps,)``.
+    :param terminated: Termination flags (panda-gym v3 terminates on success), shape ``(n_steps,)``.
+    :param truncated: Truncation flags (time limit, or end of the data budget), shape ``(n_steps,)``.
+    :param is_success: ``info["is_success"]`` of each step, shape ``(n_steps,)``.
+    :param episode_lengths: Number of steps of each episode, shape ``(n_episodes,)``.
+    :param episode_kinds: Kind of each episode (one of ``EPISODE_KINDS``), shape ``(n_episodes,)``.
+    :param episode_failures: Injected failure of each episode (one of ``FAILURE_MODES``), shape ``(n_episodes,)``.
+    :param metadata: JSON-serialisable description (mixture, seed...).
+    """
+
+    env_id: str
+    observations: dict[str, np.ndarray]
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    is_success: np.ndarray
+    episode_lengths: np.ndarray
+    episode_kinds: np.ndarray
+    episode_failures: np.ndarray
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.actions = np.asarray(self.actions, dtype=np.float32)
+        self.rewards = np.asarray(self.rewards, dtype=np.float32)
+        self.terminated = np.asarray(self.terminated, dtype=bool)
+        self.truncated = np.asarray(self.truncated, dtype=bool)
+        self.is_success = np.asarray(self.is_success, dtype=bool)
+        self.episode_lengths = np.asarray(self.episode_lengths, dtype=np.int64)
+        self.episode_kinds = np.asarray(self.episode_kinds, dtype=str)
+        self.episode_failures = np.asarray(self.episode_failures, dtype=str)
+        self._validate()
+
+    def _validate(self) -> None:
+        n_steps, n_episodes = len(self.actions), len(self.episode_lengths)
+        problems = []
+        if self.actions.ndim != 2:
+            problems.append(f"actions must be 2D, got shape {self.actions.shape}")
+        for name in ("rewards", "terminated", "truncated", "is_success"):
+            if getattr(self, name).shape != (n_steps,):
+                problems.append(f"{name} has shape {getattr(self, name).shape}, expected ({n_steps},)")
+        for name in ("episode_kinds", "episode_failures"):
+            if getattr(self, name).shape != (n_episodes,):
+                problems.append(f"{name} has shape {getattr(self, name).shape}, expected ({n_episodes},)")
+        if (self.episode_lengths < 1).any() or self.episode_lengths.sum() != n_steps:
+            problems.append(f"episode lengths must be positive and sum to the {n_steps} steps")
+        if not self.observations:
+            problems.append("no observation keys")
+        for key, value in self.observations.items():
+            if len(value) != n_steps + n_episodes:
+                problems.append(f"observations[{key!r}] has {len(value)} rows, expected {n_steps + n_episodes}")
+        if not set(self.episode_kinds) <= set(EPISODE_KINDS) or not set(self.episode_failures) <= set(FAILURE_MODES):
+            problems.append("unknown episode kind or failure label")
+        if not problems:
+            ends = np.cumsum(self.episode_lengths) - 1
+            inner = np.ones(n_steps, dtype=bool)
+            inner[ends] = False
+            if (self.terminated | self.truncated)[inner].any() or not (self.terminated | self.truncated)[ends].all():
+                problems.append("every episode must end (terminated or truncated) exactly at its last step")
+        if problems:
+            raise ValueError(f"Inconsistent offline dataset for {self.env_id!r}: " + "; ".join(problems))
+
+    @property
+    def n_steps(self) -> int:
+        """Number of transitions."""
+        return len(self.actions)
+
+    @property
+    def n_episodes(self) -> int:
+        """Number of episodes."""
+        return len(self.episode_lengths)
+
+    @property
+    def episode_success(self) -> np.ndarray:
+        """Whether each episode ended in success (``is_success`` of its last step), shape ``(n_episodes,)``."""
+        return self.is_success[np.cumsum(self.episode_lengths) - 1]
+
+    @property
+    def success_rate(self) -> float:
+        """Share of successful episodes (episodes cut by the end of the data budget count as they ended)."""
+        return float(self.episode_success.mean()) if self.n_episodes else 0.0
+
+    # ------------------------------------------------------------------ storage
+    def save(self, path: str | os.PathLike) -> None:
+        """
+        Save to a compressed ``.npz`` file (written atomically, exactly at ``path``).
+
+        :param path: Destination file.
+        """
+        path = os.fspath(path)
+        arrays: dict[str, np.ndarray] = {
+            "format": np.array(FORMAT_NAME),
+            "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
+            "env_id": np.array(self.env_id),
+            "obs_keys": np.array(list(self.observations)),
+            "actions": self.actions,
+            "rewards": self.rewards,
+            "terminated": self.terminated,
+            "truncated": self.truncated,
+            "is_success": self.is_success,
+            "episode_lengths": self.episode_lengths,
+            "episode_kinds": self.episode_kinds,
+            "episode_failures": self.episode_failures,
+            "metadata": np.array(json.dumps(self.metadata)),
+        }
+        arrays.update({f"obs.{key}": value for key, value in self.observations.items()})
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        tmp_path = f"{path}.tmp{os.getpid()}"
+        try:
+            # Through a file object: np.savez would otherwise append ".npz" to the name
+            with open(tmp_path, "wb") as file:
+                np.savez_compressed(file, **arrays)
+            os.replace(tmp_path, path)
+        finally:
+            if os.path.exists(tmp_path):
+                os.remove(tmp_path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, env_id: str | None = None) -> "OfflineDataset":
+        """
+        Load a dataset saved by :meth:`save`.
+
+        :param path: File to read.
+        :param env_id: If given, the env id the data must come from.
+        :return: The dataset.
+        :raises FileNotFoundError: If ``path`` does not exist.
+        :raises ValueError: If the file is not a readable dataset (corrupt, truncated, another format or
+            version) or was recorded on another env.
+        """
+        path = os.fspath(path)
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"No offline dataset at {path!r}")
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                raw = {key: npz[key] for key in npz.files}
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error, AttributeError) as exc:
+            raise ValueError(f"Cannot read offline dataset {path!r} (corrupt or truncated file?): {exc}") from exc
+
+        def scalar(key: str) -> Any:
+            if key not in raw or raw[key].ndim != 0:
+                raise ValueError(f"{path!r} is not an sb3-qtopt offline dataset (missing or malformed {key!r})")
+            return raw[key][()]
+
+        if str(scalar("format")) != FORMAT_NAME:
+            raise ValueError(f"{path!r} is not an sb3-qtopt offline dataset (format {scalar('format')!r})")
+        version = int(scalar("format_version"))
+        if version != FORMAT_VERSION:
+            raise ValueError(f"Offline dataset {path!r} has format version {version}, this code reads {FORMAT_VERSION}")
+        stored_env_id = str(scalar("env_id"))
+        if env_id is not None and stored_env_id != env_id:
+            raise ValueError(f"Offline dataset {path!r} was recorded on {stored_env_id!r}, not on {env_id!r}")
+        try:
+            metadata = json.loads(str(scalar("metadata")))
+            obs_keys = [str(key) for key in raw["obs_keys"]]
+            observations = {key: raw[f"obs.{key}"] for key in obs_keys}
+            fields_ = {
+                name: raw[name]
+                for name in (
+                    "actions",
+                    "rewards",
+                    "terminated",
+                    "truncated",
+                    "is_success",
+                    "episode_lengths",
+                    "episode_kinds",
+                    "episode_failures",
+                )
+            }
+        except (KeyError, json.JSONDecodeError) as exc:
+            raise ValueError(f"Offline dataset {path!r} is incomplete: {exc}") from exc
+        return cls(env_id=stored_env_id, observations=observations, metadata=metadata, **fields_)
+
+    # ------------------------------------------------------------------ replay
+    def iter_transitions(self, n_envs: int, n_steps: int | None = None) -> Iterator[TransitionBatch]:
+        """
+        Batches of transitions for ``ReplayBuffer.add``, as ``n_envs`` parallel episode streams.
+
+        The first ``n_steps`` transitions (all by default) are split in ``n_envs`` contiguous
+        chunks, one per env slot, so that each slot sees whole, consecutive episodes (what the
+        per-env episode bookkeeping of ``HerReplayBuffer`` needs). An episode cut by a chunk
+        boundary is closed as a time-out (``done=True``, ``TimeLimit.truncated=True``), like
+        ``HerReplayBuffer.truncate_last_trajectory`` does, and its rest starts a new episode.
+        ``n_steps % n_envs`` trailing transitions are left out.
+
+        :param n_envs: Number of env slots of the buffer.
+        :param n_steps: Number of transitions to use (default: all).
+        :return: Iterator over ``(obs, next_obs, actions, rewards, dones, infos)``, arrays shaped ``(n_envs, ...)``.
+        """
+        n_steps = self.n_steps if n_steps is None else n_steps
+        if not 0 <= n_steps <= self.n_steps:
+            raise ValueError(f"Cannot replay {n_steps} transitions from a dataset of {self.n_steps}")
+        per_env = n_steps // n_envs
+        episode_of_step = np.repeat(np.arange(self.n_episodes), self.episode_lengths)
+        obs_rows = np.arange(self.n_steps) + episode_of_step
+        episode_end = np.zeros(self.n_steps, dtype=bool)
+        episode_end[np.cumsum(self.episode_lengths) - 1] = True
+        steps = np.arange(per_env * n_envs).reshape(n_envs, per_env)
+        dones = episode_end[steps]
+        dones[:, -1:] = True  # close the episodes cut by the end of a slot's chunk
+        timeouts = dones & ~self.terminated[steps]
+        for i in range(per_env):
+            idx = steps[:, i]
+            obs = {key: value[obs_rows[idx]] for key, value in self.observations.items()}
+            next_obs = {key: value[obs_rows[idx] + 1] for key, value in self.observations.items()}
+            infos: list[dict[str, Any]] = []
+            for env_idx, step in enumerate(idx):
+                info: dict[str, Any] = {
+                    "is_success": bool(self.is_success[step]),
+                    "TimeLimit.truncated": bool(timeouts[env_idx, i]),
+                }
+                if dones[env_idx, i]:
+                    info["terminal_observation"] = {key: value[env_idx] for key, value in next_obs.items()}
+                infos.append(info)
+            yield obs, next_obs, self.actions[idx], self.rewards[idx], dones[:, i].copy(), infos
+
+    def add_to_buffer(self, replay_buffer: ReplayBuffer, n_steps: int | None = None, progress_bar: bool = False) -> int:
+        """
+        Add transitions to an SB3 replay buffer through its ordinary ``add()``.
+
+        :param replay_buffer: Buffer with dict observations (``DictReplayBuffer``, ``HerReplayBuffer``...).
+        :param n_steps: Number of transitions to use (default: all); see :meth:`iter_transitions`.
+        :param progress_bar: Show a progress bar.
+        :return: Number of transitions added (``n_envs * (n_steps // n_envs)``).
+        """
+        n_envs = replay_buffer.n_envs
+        n_steps = self.n_steps if n_steps is None else n_steps
+        if n_steps % n_envs:
+            warnings.warn(
+                f"{n_steps} offline transitions do not split evenly over {n_envs} envs: "
+                f"the last {n_steps % n_envs} are left out",
+                stacklevel=2,
+            )
+        per_env = n_steps // n_envs
+        batches = self.iter_transitions(n_envs, n_steps)
+        with progress_bar_context(per_env * n_envs, progress_bar, "offline data") as bar:
+            for obs, next_obs, actions, rewards, dones, infos in batches:
+                replay_buffer.add(obs, next_obs, actions, rewards, dones, infos)
+                bar.update(n_envs)
+        return per_env * n_envs
+
+
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def __enter__(self) -> "_NoBar":
+        return self
+
+    def __exit__(self, *args: Any) -> None:
+        pass
+
+
+def progress_bar_context(total: int, enabled: bool, desc: str) -> Any:
+    """
+    A tqdm (rich) progress bar, or a no-op stand-in when disabled; both are context managers with ``update(n)``.
+
+    :param total: Number of items.
+    :param enabled: Whether to show the bar.
+    :param desc: Label of the bar.
+    :return: The bar.
+    """
+    if not enabled:
+        return _NoBar()
+    try:
+        from tqdm import TqdmExperimentalWarning
+        from tqdm.rich import tqdm
+    except ImportError:  # rich not installed
+        from tqdm import tqdm
+
+        return tqdm(total=total, desc=desc)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=TqdmExperimentalWarning)
+        return tqdm(total=total, desc=desc)

@@ -1,0 +1,191 @@
+"""Generation of the offline dataset by rolling out the PD/random episode mixture on a VecEnv."""
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
+
+from sb3_qtopt.experts.controllers import FAILURE_DROP, FAILURE_NONE, FAILURE_OPEN_FINGER, make_pd_controller
+from sb3_qtopt.experts.dataset import OfflineDataset, progress_bar_context
+from sb3_qtopt.experts.mixture import EpisodePlan, PDMixture, resolve_mixture, sample_episode_plans
+
+_FAILURE_CODES = {"none": FAILURE_NONE, "open_finger": FAILURE_OPEN_FINGER, "drop": FAILURE_DROP}
+
+
+def vec_env_id(env: VecEnv) -> str:
+    """
+    Gymnasium id of the envs of a VecEnv (from their ``spec``).
+
+    :param env: The VecEnv.
+    :return: The env id.
+    :raises ValueError: If the envs have no spec (not created with ``gym.make``).
+    """
+    spec = env.get_attr("spec", indices=[0])[0]
+    if spec is None:
+        raise ValueError("Cannot tell the env id of the VecEnv (its envs have no spec): pass env_id explicitly")
+    return spec.id
+
+
+class _EpisodeBuffer:
+    """Steps of the episode running in one env slot."""
+
+    def __init__(self, first_obs: dict[str, np.ndarray], plan: EpisodePlan) -> None:
+        self.plan = plan
+        self.observations = [first_obs]
+        self.actions: list[np.ndarray] = []
+        self.rewards: list[float] = []
+        self.terminated: list[bool] = []
+        self.is_success: list[bool] = []
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+class _DatasetBuilder:
+    """Collects finished episodes, slot by slot, into an :class:`OfflineDataset`."""
+
+    def __init__(self, n_envs: int) -> None:
+        self.episodes: list[list[tuple[_EpisodeBuffer, bool]]] = [[] for _ in range(n_envs)]
+
+    def close(self, slot: int, episode: _EpisodeBuffer, last_obs: dict[str, np.ndarray], terminated: bool) -> None:
+        episode.observations.append(last_obs)
+        episode.terminated[-1] = terminated
+        self.episodes[slot].append((episode, terminated))
+
+    def build(self, env_id: str, metadata: dict[str, Any]) -> OfflineDataset:
+        # Slot after slot: replaying with the same number of envs gives every slot its own stream back
+        episodes = [item for slot_episodes in self.episodes for item in slot_episodes]
+        keys = list(episodes[0][0].observations[0]) if episodes else []
+        truncated = []
+        for episode, terminated in episodes:
+            flags = np.zeros(len(episode), dtype=bool)
+            flags[-1] = not terminated
+            truncated.append(flags)
+        return OfflineDataset(
+            env_id=env_id,
+            observations={key: np.stack([o[key] for ep, _ in episodes for o in ep.observations]) for key in keys},
+            actions=np.concatenate([np.asarray(ep.actions) for ep, _ in episodes]),
+            rewards=np.concatenate([np.asarray(ep.rewards) for ep, _ in episodes]),
+            terminated=np.concatenate([np.asarray(ep.terminated) for ep, _ in episodes]),
+            truncated=np.concatenate(truncated),
+            is_success=np.concatenate([np.asarray(ep.is_success) for ep, _ in episodes]),
+            episode_lengths=np.array([len(ep) for ep, _ in episodes], dtype=np.int64),
+            episode_kinds=np.array([ep.plan.kind for ep, _ in episodes]),
+            episode_failures=np.array([ep.plan.failure for ep, _ in episodes]),
+            metadata=metadata,
+        )
+
+
+def collect_offline_dataset(
+    env: VecEnv | str,
+    n_steps: int,
+    mixture: PDMixture | str | dict[str, Any] | None = None,
+    env_id: str | None = None,
+    seed: int | None = None,
+    progress_bar: bool = False,
+    controller_kwargs: dict[str, Any] | None = None,
+) -> OfflineDataset:
+    """
+    Roll out the PD/random episode mixture and record exactly ``n_steps`` transitions.
+
+    Each env slot runs its own sequence of episodes; a new plan (kind, random segment, injected
+    failure) is drawn at every episode start. The episodes still running when the step budget is
+    spent are closed as truncated, so the dataset only holds whole episodes. The VecEnv auto-resets:
+    the terminal observation is taken from ``infos[i]["terminal_observation"]`` like SB3 does.
+
+    panda-gym v3 draws an unseeded task RNG at every reset without a seed, so only the episode
+    plans and random actions (and the first episode of each env) follow ``seed``.
+
+    :param env: The VecEnv to roll out on (it is reset first), or an env id to make a single-env one.
+    :param n_steps: Number of transitions to record.
+    :param mixture: Episode mixture (a :class:`PDMixture`, a preset name or a dict, default: the paper's).
+    :param env_id: Env id used to pick the PD controller (default: read from the envs' spec).
+    :param seed: Seed of the plans, random actions and of the first reset.
+    :param progress_bar: Show a progress bar.
+    :param controller_kwargs: Keyword arguments of the PD controller.
+    :return: The dataset.
+    """
+    if n_steps < 1:
+        raise ValueError(f"n_steps must be positive, got {n_steps}")
+    mixture = resolve_mixture(mixture)
+    if isinstance(env, str):
+        own_env = make_vec_env(env, n_envs=1)
+        try:
+            return collect_offline_dataset(own_env, n_steps, mixture, env_id, seed, progress_bar, controller_kwargs)
+        finally:
+            own_env.close()
+    env_id = env_id if env_id is not None else vec_env_id(env)
+    controller = make_pd_controller(env_id, **(controller_kwargs or {}))
+    action_space = env.action_space
+    if not isinstance(action_space, gym.spaces.Box) or not isinstance(env.observation_space, gym.spaces.Dict):
+        raise TypeError("PD experts need a Box action space and Dict (goal-conditioned) observations")
+    low, high = action_space.low.astype(np.float64), action_space.high.astype(np.float64)
+    vec_normalize = unwrap_vec_normalize(env)
+    rng = np.random.default_rng(seed)
+    n_envs = env.num_envs
+
+    def raw(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        # The experts and the buffer work on unnormalised observations, as SB3 stores them
+        return vec_normalize.get_original_obs() if vec_normalize is not None else obs
+
+    def new_plan() -> EpisodePlan:
+        return sample_episode_plans(mixture, 1, rng, has_gripper=controller.has_gripper)[0]
+
+    def start(slot: int, obs: dict[str, np.ndarray]) -> _EpisodeBuffer:
+        plan = new_plan()
+        mask = np.arange(n_envs) == slot
+        state.reset(mask)
+        state.failure[slot] = _FAILURE_CODES[plan.failure]
+        state.drop_after[slot] = plan.drop_after
+        return _EpisodeBuffer({key: value[slot].copy() for key, value in obs.items()}, plan)
+
+    if seed is not None:
+        env.seed(seed)
+    obs = raw(env.reset())
+    state = controller.initial_state(n_envs)
+    quotas = [n_steps // n_envs + (1 if slot < n_steps % n_envs else 0) for slot in range(n_envs)]
+    recorded = [0] * n_envs
+    builder = _DatasetBuilder(n_envs)
+    episodes = [start(slot, obs) for slot in range(n_envs)]
+    with progress_bar_context(n_steps, progress_bar, "PD expert rollout") as bar:
+        while any(recorded[slot] < quotas[slot] for slot in range(n_envs)):
+            for slot, episode in enumerate(episodes):
+                plan = episode.plan
+                if plan.kind == "pd_random" and len(episode) == plan.random_start + plan.random_length:
+                    # The random segment moved things around: restart the script from its first phase
+                    state.replan(np.arange(n_envs) == slot)
+            scaled, state = controller.predict(obs, state)
+            for slot, episode in enumerate(episodes):
+                if episode.plan.is_random_step(len(episode)):
+                    scaled[slot] = rng.uniform(-1.0, 1.0, size=scaled.shape[1])
+            actions = low + 0.5 * (scaled.astype(np.float64) + 1.0) * (high - low)
+            new_obs, rewards, dones, infos = env.step(actions.astype(action_space.dtype))
+            new_obs = raw(new_obs)
+            if vec_normalize is not None:
+                rewards = vec_normalize.get_original_reward()
+            for slot, episode in enumerate(episodes):
+                if recorded[slot] >= quotas[slot]:
+                    continue
+                episode.actions.append(scaled[slot].copy())
+                episode.rewards.append(float(rewards[slot]))
+                episode.terminated.append(False)
+                episode.is_success.append(bool(infos[slot].get("is_success", False)))
+                recorded[slot] += 1
+                bar.update(1)
+                if dones[slot]:
+                    terminal = infos[slot]["terminal_observation"]
+                    if vec_normalize is not None:
+                        terminal = vec_normalize.unnormalize_obs(terminal)
+                    terminated = not infos[slot].get("TimeLimit.truncated", False)
+                    builder.close(slot, episode, {k: np.asarray(v).copy() for k, v in terminal.items()}, terminated)
+                    episodes[slot] = start(slot, new_obs)
+                elif recorded[slot] == quotas[slot]:
+                    # Data budget spent mid-episode: close it as a time-out
+                    builder.close(slot, episode, {k: v[slot].copy() for k, v in new_obs.items()}, False)
+                else:
+                    episode.observations.append({k: v[slot].copy() for k, v in new_obs.items()})
+            obs = new_obs
+    metadata = {"mixture": mixture.to_dict(), "seed": seed, "n_envs": n_envs, "n_steps": n_steps}
+    return builder.build(env_id, metadata)
