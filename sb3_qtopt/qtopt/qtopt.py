@@ -23,7 +23,7 @@ from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
 from torch.nn import functional as F
 
 from sb3_qtopt.buffers.her_hgg_buffer import GoalReplayBufferSamples, HerHggReplayBuffer
-from sb3_qtopt.qtopt.cem import CEMConfig
+from sb3_qtopt.qtopt.cem import CEMConfig, q_values_of_action_samples
 from sb3_qtopt.qtopt.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, QTOptPolicy
 
 SelfQTOpt = TypeVar("SelfQTOpt", bound="QTOpt")
@@ -77,6 +77,11 @@ class QTOpt(OffPolicyAlgorithm):
         next step, as :class:`~sb3_qtopt.buffers.HerHggReplayBuffer` does), score it as one more candidate of
         the target CEM: the max can only get closer to the true one, and with expert data the expert's next
         action is often the best there is.
+    :param conservative_weight: Weight of a conservative (CQL-style) penalty
+        ``logsumexp_j Q(s, a_j) - Q(s, a_data)`` over uniformly random actions ``a_j``. It keeps the CEM
+        from exploiting over-estimated actions that the data never tried, which matters when learning
+        starts from a fixed offline data set (PD-expert data); 0 disables it (plain QT-Opt).
+    :param conservative_samples: Random actions per state for the conservative penalty.
     :param policy_kwargs: Additional arguments to be passed to the policy on creation.
     :param stats_window_size: Window size for the rollout logging.
     :param tensorboard_log: The log location for tensorboard (if None, no logging).
@@ -121,6 +126,8 @@ class QTOpt(OffPolicyAlgorithm):
         target_cem_elites: int | None = 4,
         target_cem_iterations: int | None = 1,
         next_action_candidates: bool = True,
+        conservative_weight: float = 0.0,
+        conservative_samples: int = 8,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -142,6 +149,11 @@ class QTOpt(OffPolicyAlgorithm):
             raise ValueError(f"loss must be one of {sorted(LOSSES)}, got {loss!r}")
         if not 0.0 <= exploration_epsilon <= 1.0:
             raise ValueError(f"exploration_epsilon must be in [0, 1], got {exploration_epsilon}")
+        if conservative_weight < 0 or conservative_samples < 1:
+            raise ValueError(
+                "conservative_weight must be >= 0 and conservative_samples >= 1, "
+                f"got {conservative_weight} and {conservative_samples}"
+            )
         if lagged_target_interval < 1:
             raise ValueError(f"lagged_target_interval must be >= 1, got {lagged_target_interval}")
 
@@ -176,6 +188,8 @@ class QTOpt(OffPolicyAlgorithm):
         self.lagged_target_interval = lagged_target_interval
         self.loss = loss
         self.next_action_candidates = next_action_candidates
+        self.conservative_weight = conservative_weight
+        self.conservative_samples = conservative_samples
         self.policy_kwargs.update(
             n_critics=n_critics,
             cem_samples=cem_samples,
@@ -256,13 +270,17 @@ class QTOpt(OffPolicyAlgorithm):
         self._update_learning_rate(self.critic.optimizer)
         assert self.replay_buffer is not None
 
-        losses, q_means, target_means = [], [], []
+        losses, q_means, target_means, conservative_penalties = [], [], [], []
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[arg-type]
             target_q = self.td_target(replay_data)
             current_q = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = sum(self._loss_fn(q, target_q) for q in current_q)
             assert isinstance(critic_loss, th.Tensor)
+            if self.conservative_weight > 0:
+                penalty = self._conservative_penalty(replay_data.observations, current_q)
+                conservative_penalties.append(penalty.item())
+                critic_loss = critic_loss + self.conservative_weight * penalty
             if not th.isfinite(critic_loss):
                 raise RuntimeError(
                     f"QTOpt: non-finite critic loss ({critic_loss.item()}) at gradient step {self._n_updates + 1} "
@@ -286,7 +304,22 @@ class QTOpt(OffPolicyAlgorithm):
         self.logger.record("train/critic_loss", np.mean(losses))
         self.logger.record("train/q_mean", np.mean(q_means))
         self.logger.record("train/target_q_mean", np.mean(target_means))
+        if conservative_penalties:
+            self.logger.record("train/conservative_penalty", np.mean(conservative_penalties))
         self._record_buffer_stats()
+
+    def _conservative_penalty(
+        self, observations: th.Tensor | dict[str, th.Tensor], data_q: tuple[th.Tensor, ...]
+    ) -> th.Tensor:
+        """Sum over heads of ``mean_s [logsumexp_j Q(s, a_j) - Q(s, a_data)]`` with uniformly random ``a_j``."""
+        features = self.critic.extract_features(observations, self.critic.features_extractor)
+        random_actions = th.rand(features.shape[0], self.conservative_samples, self.policy.action_dim, device=features.device)
+        random_actions = random_actions * 2 - 1
+        penalty = th.zeros((), device=features.device)
+        for q_net, q_data in zip(self.critic.q_networks, data_q, strict=True):
+            q_random = q_values_of_action_samples(q_net, features, random_actions)
+            penalty = penalty + (th.logsumexp(q_random, dim=1) - q_data.squeeze(1)).mean()
+        return penalty
 
     def td_target(self, replay_data: ReplayBufferSamples | DictReplayBufferSamples | GoalReplayBufferSamples) -> th.Tensor:
         """
