@@ -56,8 +56,13 @@ QTOPT_KWARGS: dict[str, Any] = dict(
     tau=0.005,
     learning_starts=1_000,
     exploration_epsilon=0.2,
+    # Beyond the paper: a small conservative penalty keeps the CEM close to the PD actions it has data
+    # for (see QTOpt's docstring); pre-training fits the offline data before the first online step.
+    conservative_weight=0.1,
+    conservative_samples=4,
     policy_kwargs=dict(net_arch=[256, 256]),
 )
+PRETRAIN_GRADIENT_STEPS = 5_000
 # sb3-contrib's zoo HER defaults use batch 2048 and 3x512 nets: far too slow on 2 CPU cores, so the
 # baseline keeps the zoo's gamma/tau/lr/HER settings with the same network and batch as QTOpt.
 TQC_KWARGS: dict[str, Any] = dict(
@@ -107,7 +112,7 @@ def build(experiment: Experiment, seed: int) -> tuple[BaseAlgorithm, list[BaseCa
     :param seed: Random seed of the run.
     :return: The model and the callbacks to pass to ``learn()``.
     """
-    from sb3_qtopt.experts import PDExpertCallback
+    from sb3_qtopt import OfflinePretrainCallback, PDExpertCallback
 
     wrapper = HGGGoalWrapper if experiment.hgg else None
     env = make_vec_env(experiment.env_id, n_envs=1, seed=seed, wrapper_class=wrapper)
@@ -135,4 +140,6 @@ def build(experiment: Experiment, seed: int) -> tuple[BaseAlgorithm, list[BaseCa
     callbacks: list[BaseCallback] = []
     if experiment.offline_steps > 0:
         callbacks.append(PDExpertCallback(n_offline_steps=experiment.offline_steps, mode=experiment.offline_mode, seed=seed))
+        if experiment.algo == "qtopt":
+            callbacks.append(OfflinePretrainCallback(PRETRAIN_GRADIENT_STEPS))
     return model, callbacks
