@@ -18,7 +18,8 @@ default:
 # Solves in a few thousand steps on a CPU (README quick start). HER only: no HGG (the goals are
 # already easy to reach) and no expert data.
 PandaReach-v3:
-  # success: TBD
+  # success: 1.00 (20 eval episodes) at 2000 and 3000 steps, seed 0, 47 s on 2 CPU cores (2026-12-12):
+  #   OMP_NUM_THREADS=1 python -m rl_zoo3.train --algo qtopt --env PandaReach-v3 -n 3000 --eval-freq 1000 --eval-episodes 20 --seed 0
   n_timesteps: 5000
   policy: 'MultiInputPolicy'
   buffer_size: 100000
@@ -47,7 +48,7 @@ PandaReach-v3:
 # through HGGGoalWrapper; evaluation episodes keep their real goals (the wrapper's goal queue is only
 # filled by the training buffer).
 PandaPush-v3: &her-defaults
-  # success: TBD
+  # success: not measured at full length (benchmarks/configs.py "push_full_her" is the PD-data variant)
   n_timesteps: !!float 1e6
   policy: 'MultiInputPolicy'
   buffer_size: 1000000
@@ -78,37 +79,47 @@ PandaPush-v3: &her-defaults
 
 PandaSlide-v3:
   <<: *her-defaults
-  # success: TBD
+  # success: not measured (needs millions of steps; no PD expert for Slide)
   n_timesteps: !!float 3e6
 
-# The paper's full method: PD-expert offline data, the dynamic offline/online buffer with
-# energy-based prioritisation (EBP), HER and HGG.
+# The paper's full method: PD-expert offline data (30k steps, the paper's mixture), the dynamic
+# offline/online buffer with energy-based prioritisation (EBP) and HER, plus two additions of ours:
+# offline pre-training (5k gradient steps) and a small conservative penalty on unseen actions.
+# Same settings as benchmarks/configs.py "pickplace_full_her" (256x256, batch 256).
+# success: see the README's Results section (benchmarks/results/pickplace_full_her).
 PandaPickAndPlace-v3:
   <<: *her-defaults
-  # success: TBD
-  n_timesteps: !!float 1e6
+  n_timesteps: !!float 1.2e5
+  buffer_size: 200000
+  batch_size: 256
+  tau: 0.005
+  target_cem_samples: 16
+  target_cem_iterations: 1
+  conservative_weight: 0.1
+  conservative_samples: 4
+  env_wrapper: null
   replay_buffer_class: EnergyDynamicBuffer
   replay_buffer_kwargs: "dict(
     goal_selection_strategy='future',
     n_sampled_goal=4,
-    hgg=True,
-    hgg_c=3.0,
-    hgg_L=5.0,
     energy_sampling_prob=0.25,
     clip_energy=0.5,
     energy_temperature=1.0,
     dynamic=True,
     offline_sample_ratio=0.2,
   )"
+  policy_kwargs: "dict(net_arch=[256, 256])"
   callback:
-    - sb3_qtopt.experts.PDExpertCallback:
-        n_offline_steps: 10000
+    - sb3_qtopt.PDExpertCallback:
+        n_offline_steps: 30000
+    - sb3_qtopt.OfflinePretrainCallback:
+        gradient_steps: 5000
 
 # Two blocks, two goal markers: HGGGoalWrapper only moves panda-gym's single "target" marker, so
 # HER without HGG here.
 PandaStack-v3:
   <<: *her-defaults
-  # success: TBD
+  # success: not measured at full length
   n_timesteps: !!float 3e6
   env_wrapper: null
   replay_buffer_kwargs: "dict(
