@@ -251,3 +251,74 @@ def test_load_without_env(tmp_path):
     loaded = QTOpt.load(tmp_path / "qtopt")
     obs = np.array([0.5, -0.5, 0.1], dtype=np.float32)
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+
+
+def _fill_constant_action_buffer(model: QTOpt, n: int = 300) -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(n):
+        obs = rng.uniform(-1, 1, size=(1, 3)).astype(np.float32)
+        next_obs = rng.uniform(-1, 1, size=(1, 3)).astype(np.float32)
+        model.replay_buffer.add(obs, next_obs, np.zeros((1, 1)), np.array([-1.0]), np.array([False]), [{}])
+
+
+def _unseen_minus_seen_q(model: QTOpt) -> float:
+    obs = th.rand(64, 3) * 2 - 1
+    with th.no_grad():
+        seen = model.critic(obs, th.zeros(64, 1))[0].mean()
+        unseen = model.critic(obs, th.ones(64, 1))[0].mean()
+    return float(unseen - seen)
+
+
+def test_conservative_penalty_lowers_q_of_actions_absent_from_data():
+    gaps = {}
+    for weight in (0.0, 1.0):
+        model = QTOpt("MlpPolicy", "Pendulum-v1", conservative_weight=weight, policy_kwargs=TINY_NET, seed=0)
+        model.set_logger(Logger(folder=None, output_formats=[CaptureWriter()]))
+        _fill_constant_action_buffer(model)
+        model.train(gradient_steps=300, batch_size=64)
+        gaps[weight] = _unseen_minus_seen_q(model)
+    # The data only ever used a = 0: the penalty must push Q(s, a=+max) well below Q(s, 0).
+    assert gaps[1.0] < gaps[0.0] - 0.5
+    assert gaps[1.0] < 0
+
+
+def test_offline_pretrain_runs_once_after_prefill(reach_env):
+    from sb3_qtopt import OfflinePretrainCallback, PDExpertCallback
+
+    model = QTOpt("MultiInputPolicy", reach_env, learning_starts=10_000, policy_kwargs=TINY_NET, batch_size=32)
+    pretrain = OfflinePretrainCallback(gradient_steps=40, chunk=15)
+    model.learn(20, callback=[PDExpertCallback(n_offline_steps=200, seed=0), pretrain])
+    assert model._n_updates == 40
+    model.learn(20, callback=[pretrain], reset_num_timesteps=False)
+    assert model._n_updates == 40
+
+
+def test_offline_pretrain_needs_data(reach_env):
+    from sb3_qtopt import OfflinePretrainCallback
+
+    model = QTOpt("MultiInputPolicy", reach_env, policy_kwargs=TINY_NET)
+    with pytest.raises(RuntimeError, match="replay buffer is empty"):
+        model.learn(5, callback=OfflinePretrainCallback(10))
+    with pytest.raises(ValueError, match="gradient_steps"):
+        OfflinePretrainCallback(-1)
+
+
+class TinyImageEnv(gym.Env):
+    observation_space = spaces.Box(0, 255, (36, 36, 3), dtype=np.uint8)
+    action_space = spaces.Box(-1, 1, (2,), dtype=np.float32)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.steps = 0
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        self.steps += 1
+        return self.observation_space.sample(), -float(np.abs(action).sum()), False, self.steps >= 10, {}
+
+
+def test_cnn_policy_trains_on_images():
+    model = QTOpt("CnnPolicy", TinyImageEnv(), buffer_size=500, learning_starts=20, batch_size=8, seed=0)
+    model.learn(40)
+    assert model._n_updates == 20
+    assert type(model.critic.features_extractor).__name__ == "NatureCNN"
