@@ -83,6 +83,12 @@ ABLATION_BUDGET = 60_000
 EXPERIMENTS: dict[str, Experiment] = {
     "pickplace_full_her": Experiment(PICK, BUDGET, description="headline: PD 30k + dynamic buffer + HER + EBP"),
     "pickplace_full_hgg": Experiment(PICK, BUDGET, hgg=True, description="headline: PD 30k + dynamic buffer + HGG + EBP"),
+    "pickplace_full_her_fast_targets": Experiment(
+        PICK,
+        BUDGET,
+        model_kwargs=dict(tau=0.05, lagged_target_interval=200),
+        description="headline with faster targets (tau 0.05, lagged copy every 200 steps)",
+    ),
     "pickplace_tqc_her": Experiment(PICK, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="TQC + HER"),
     "push_full_her": Experiment(PUSH, BUDGET, description="PD 30k + dynamic buffer + HER + EBP"),
     "push_tqc_her": Experiment(PUSH, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="TQC + HER"),

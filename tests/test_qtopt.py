@@ -73,11 +73,19 @@ def test_td_target_matches_hand_computation():
 
     target = model.td_target(batch)
 
-    estimates = [np.dot(w, s) + u * 1.0 + b for w, u, b in heads.values() for s in [next_obs[0].numpy()]]
-    expected_first = -1.0 + 0.9 * min(estimates)
+    state = next_obs[0].numpy()
+    value = {key: np.dot(w, state) + u * 1.0 + b for key, (w, u, b) in heads.items()}
+    polyak = (value[("critic_target", 0)] + value[("critic_target", 1)]) / 2
+    lagged = (value[("critic_lagged", 0)] + value[("critic_lagged", 1)]) / 2
+    expected_first = -1.0 + 0.9 * min(polyak, lagged)
     assert target[0, 0].item() == pytest.approx(expected_first, abs=1e-4)
     # Terminal transition: no bootstrap.
     assert target[1, 0].item() == pytest.approx(0.5)
+
+    model.target_bounds = (-1.0, 0.0)
+    clipped = model.td_target(batch)
+    assert clipped[0, 0].item() == pytest.approx(float(np.clip(expected_first, -1.0, 0.0)), abs=1e-4)
+    assert clipped[1, 0].item() == 0.0
 
 
 class CaptureWriter(KVWriter):
@@ -182,6 +190,7 @@ class NaNRewardWrapper(gym.Wrapper):
         ("Pendulum-v1", {"loss": "l1"}, "loss"),
         ("Pendulum-v1", {"exploration_epsilon": 1.5}, "exploration_epsilon"),
         ("Pendulum-v1", {"lagged_target_interval": 0}, "lagged_target_interval"),
+        ("Pendulum-v1", {"target_bounds": (0.0, -1.0)}, "target_bounds"),
     ],
 )
 def test_bad_input_raises_clear_error(env_id, kwargs, message):

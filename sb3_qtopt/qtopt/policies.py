@@ -232,8 +232,8 @@ class QTOptPolicy(BasePolicy):
         """
         Clipped double-Q estimate of ``max_a Q(s', a)`` (Equation 4).
 
-        The action is the CEM maximiser of the Polyak target network; its value is the minimum over
-        all heads of the Polyak target and the lagged target networks.
+        The action is the CEM maximiser of the Polyak target network; its value is the minimum of the
+        Polyak target's and the lagged target's estimates, each the mean over its ``n_critics`` heads.
 
         :param next_obs: Batch of next observations.
         :param candidates: Optional actions ``(batch, k, action_dim)`` scored by the CEM next to its samples
@@ -243,8 +243,12 @@ class QTOptPolicy(BasePolicy):
         next_actions, _ = self.cem_argmax(
             self.critic_target, next_obs, self.target_cem_config, candidates=candidates, bfloat16=self.target_cem_bfloat16
         )
-        estimates = th.cat(self.critic_target(next_obs, next_actions) + self.critic_lagged(next_obs, next_actions), dim=1)
-        return estimates.min(dim=1, keepdim=True).values
+        # Each network's estimate averages its heads; the clipped double-Q minimum is taken between the
+        # two networks. A minimum over every head of both was measured to drive PickAndPlace values
+        # below the -1 / (1 - gamma) floor of the sparse reward.
+        polyak = th.cat(self.critic_target(next_obs, next_actions), dim=1).mean(dim=1, keepdim=True)
+        lagged = th.cat(self.critic_lagged(next_obs, next_actions), dim=1).mean(dim=1, keepdim=True)
+        return th.minimum(polyak, lagged)
 
     def set_training_mode(self, mode: bool) -> None:
         """

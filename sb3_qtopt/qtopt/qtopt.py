@@ -82,6 +82,9 @@ class QTOpt(OffPolicyAlgorithm):
         from exploiting over-estimated actions that the data never tried, which matters when learning
         starts from a fixed offline data set (PD-expert data); 0 disables it (plain QT-Opt).
     :param conservative_samples: Random actions per state for the conservative penalty.
+    :param target_bounds: Optional ``(low, high)`` clip of the TD targets to the range the returns can
+        take, e.g. ``(-1 / (1 - gamma), 0)`` for panda-gym's sparse -1/0 reward; keeps bootstrapping
+        errors from pushing values outside what any policy could get.
     :param policy_kwargs: Additional arguments to be passed to the policy on creation.
     :param stats_window_size: Window size for the rollout logging.
     :param tensorboard_log: The log location for tensorboard (if None, no logging).
@@ -128,6 +131,7 @@ class QTOpt(OffPolicyAlgorithm):
         next_action_candidates: bool = True,
         conservative_weight: float = 0.0,
         conservative_samples: int = 8,
+        target_bounds: tuple[float, float] | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -154,6 +158,8 @@ class QTOpt(OffPolicyAlgorithm):
                 "conservative_weight must be >= 0 and conservative_samples >= 1, "
                 f"got {conservative_weight} and {conservative_samples}"
             )
+        if target_bounds is not None and not target_bounds[0] < target_bounds[1]:
+            raise ValueError(f"target_bounds must be (low, high) with low < high, got {target_bounds}")
         if lagged_target_interval < 1:
             raise ValueError(f"lagged_target_interval must be >= 1, got {lagged_target_interval}")
 
@@ -190,6 +196,7 @@ class QTOpt(OffPolicyAlgorithm):
         self.next_action_candidates = next_action_candidates
         self.conservative_weight = conservative_weight
         self.conservative_samples = conservative_samples
+        self.target_bounds = None if target_bounds is None else (float(target_bounds[0]), float(target_bounds[1]))
         self.policy_kwargs.update(
             n_critics=n_critics,
             cem_samples=cem_samples,
@@ -323,7 +330,8 @@ class QTOpt(OffPolicyAlgorithm):
 
     def td_target(self, replay_data: ReplayBufferSamples | DictReplayBufferSamples | GoalReplayBufferSamples) -> th.Tensor:
         """
-        Clipped double-Q TD target ``r + gamma * (1 - done) * min(Q_target, Q_lagged)(s', a*)`` (Equation 4).
+        Clipped double-Q TD target ``r + gamma * (1 - done) * min(Q_target, Q_lagged)(s', a*)`` (Equation 4),
+        clipped to ``target_bounds`` if given.
 
         :param replay_data: A batch from the replay buffer (``dones`` already exclude time-outs).
         :return: Targets of shape ``(batch, 1)``.
@@ -333,7 +341,10 @@ class QTOpt(OffPolicyAlgorithm):
             next_actions = getattr(replay_data, "next_actions", None) if self.next_action_candidates else None
             candidates = None if next_actions is None else next_actions[:, None, :]
             next_values = self.policy.target_q_values(replay_data.next_observations, candidates)
-            return replay_data.rewards + (1 - replay_data.dones) * discounts * next_values
+            target = replay_data.rewards + (1 - replay_data.dones) * discounts * next_values
+            if self.target_bounds is not None:
+                target = target.clamp(*self.target_bounds)
+            return target
 
     def _record_buffer_stats(self) -> None:
         for attribute, key in (
