@@ -53,13 +53,13 @@ QTOPT_KWARGS: dict[str, Any] = dict(
     learning_rate=1e-3,
     batch_size=256,
     gamma=0.95,
-    tau=0.005,
+    # Faster targets than QT-Opt's defaults: with tau=0.005, a lagged copy every 1000 steps and a minimum
+    # over all four heads, PickAndPlace values sank below the -1/(1-gamma) floor (runs "*_v0_*").
+    tau=0.05,
+    lagged_target_interval=200,
+    target_bounds=(-1 / (1 - 0.95), 0.0),
     learning_starts=1_000,
     exploration_epsilon=0.2,
-    # Beyond the paper: a small conservative penalty keeps the CEM close to the PD actions it has data
-    # for (see QTOpt's docstring); pre-training fits the offline data before the first online step.
-    conservative_weight=0.1,
-    conservative_samples=4,
     policy_kwargs=dict(net_arch=[256, 256]),
 )
 PRETRAIN_GRADIENT_STEPS = 5_000
@@ -83,11 +83,11 @@ ABLATION_BUDGET = 60_000
 EXPERIMENTS: dict[str, Experiment] = {
     "pickplace_full_her": Experiment(PICK, BUDGET, description="headline: PD 30k + dynamic buffer + HER + EBP"),
     "pickplace_full_hgg": Experiment(PICK, BUDGET, hgg=True, description="headline: PD 30k + dynamic buffer + HGG + EBP"),
-    "pickplace_full_her_fast_targets": Experiment(
+    "pickplace_full_her_conservative": Experiment(
         PICK,
         BUDGET,
-        model_kwargs=dict(tau=0.05, lagged_target_interval=200),
-        description="headline with faster targets (tau 0.05, lagged copy every 200 steps)",
+        model_kwargs=dict(conservative_weight=0.1, conservative_samples=4),
+        description="headline + conservative penalty 0.1",
     ),
     "pickplace_tqc_her": Experiment(PICK, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="TQC + HER"),
     "push_full_her": Experiment(PUSH, BUDGET, description="PD 30k + dynamic buffer + HER + EBP"),
