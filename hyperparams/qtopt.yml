@@ -92,11 +92,11 @@ PandaPickAndPlace-v3:
   n_timesteps: !!float 1.2e5
   buffer_size: 200000
   batch_size: 256
-  tau: 0.005
+  tau: 0.05
+  lagged_target_interval: 200
+  target_bounds: [-20.0, 0.0]
   target_cem_samples: 16
   target_cem_iterations: 1
-  conservative_weight: 0.1
-  conservative_samples: 4
   env_wrapper: null
   replay_buffer_class: EnergyDynamicBuffer
   replay_buffer_kwargs: "dict(
