@@ -19,6 +19,12 @@ RESULTS = Path(__file__).parent / "results"
 GROUPS = {
     "headline_pickplace": ["pickplace_full_her", "pickplace_full_hgg", "pickplace_tqc_her"],
     "headline_push": ["push_full_her", "push_tqc_her"],
+    # First attempts: minimum over all four target heads (+ conservative penalty 0.1), tau 0.005 or 0.05.
+    "pickplace_target_fix": [
+        "pickplace_full_her",
+        "pickplace_full_her_v0_min_over_4_heads",
+        "pickplace_full_her_v0_fast_targets",
+    ],
     "fig5": ["fig5_online", "fig5_normal"],
     "fig6": ["fig6_paper_mix", "fig6_pd_episode", "fig6_random"],
     "fig7": ["fig7_her_dynamic", "fig7_hgg_dynamic", "fig7_her_normal", "fig7_hgg_normal"],
