@@ -31,29 +31,14 @@ def run_paths(config: str, seed: int) -> tuple[Path, Path, Path]:
     return folder / f"{seed}.csv", folder / f"{seed}.done", CHECKPOINTS / config / str(seed)
 
 
-def evaluate(model, env_id: str, n_episodes: int, seed: int) -> float:
-    import gymnasium as gym
-
-    env = gym.make(env_id)
-    successes = 0.0
-    for episode in range(n_episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        done, info = False, {}
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, _, terminated, truncated, info = env.step(action)
-            done = terminated or truncated
-        successes += float(info.get("is_success", 0.0))
-    env.close()
-    return successes / n_episodes
-
-
 def run_one(config: str, seed: int, eval_episodes: int) -> None:
     """Run (or continue) one configuration with one seed, in this process."""
     import panda_gym  # noqa: F401
     import torch as th
     from configs import EXPERIMENTS, build
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+    from sb3_qtopt.common.evaluation import success_rate
 
     th.set_num_threads(1)
     experiment = EXPERIMENTS[config]
@@ -81,7 +66,7 @@ def run_one(config: str, seed: int, eval_episodes: int) -> None:
 
     def record(online_steps: int) -> None:
         wall = time.perf_counter() - start
-        success = evaluate(model, experiment.env_id, eval_episodes, eval_seed)
+        success = success_rate(model, experiment.env_id, eval_episodes, eval_seed)
         fraction = getattr(model.replay_buffer, "offline_fraction", None)
         row = {
             "env_steps": online_steps + state["offline_steps"],

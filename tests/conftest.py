@@ -18,20 +18,3 @@ def reach_env():
     env = gym.make("PandaReach-v3")
     yield env
     env.close()
-
-
-def success_rate(model, env_id: str, n_episodes: int, seed: int = 1000) -> float:
-    """Deterministic evaluation on fresh episodes with fixed seeds, no updates."""
-    env = gym.make(env_id)
-    successes = []
-    for episode in range(n_episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        done = False
-        info = {}
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, _, terminated, truncated, info = env.step(action)
-            done = terminated or truncated
-        successes.append(float(info["is_success"]))
-    env.close()
-    return sum(successes) / n_episodes

@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from conftest import TINY_NET, success_rate
+from conftest import TINY_NET
 from gymnasium import spaces
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import KVWriter, Logger
@@ -12,6 +12,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_qtopt import QTOpt
+from sb3_qtopt.common.evaluation import success_rate
 from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize, q_values_of_action_samples
 
 
@@ -103,7 +104,7 @@ def test_defaults_learn_panda_reach():
     writer = CaptureWriter()
     model.set_logger(Logger(folder=None, output_formats=[writer]))
     model.learn(2000, log_interval=10)
-    assert success_rate(model, "PandaReach-v3", n_episodes=20) >= 0.9
+    assert success_rate(model, "PandaReach-v3", n_episodes=20, seed=1000) >= 0.9
     assert {"train/critic_loss", "train/q_mean", "train/target_q_mean", "train/n_updates", "rollout/success_rate"} <= (
         writer.keys
     )
