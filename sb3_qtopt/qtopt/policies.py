@@ -176,6 +176,7 @@ class QTOptPolicy(BasePolicy):
         deterministic: bool = False,
         candidates: th.Tensor | None = None,
         bfloat16: bool = False,
+        features: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         Greedy action of ``critic``'s first Q-network, found by CEM for a batch of observations.
@@ -186,9 +187,11 @@ class QTOptPolicy(BasePolicy):
         :param deterministic: Use the fixed noise (only with the acting settings).
         :param candidates: Optional extra candidate actions ``(batch, k, action_dim)``.
         :param bfloat16: Score the samples under bfloat16 autocast (scores are returned in float32).
+        :param features: ``critic``'s features of ``obs`` if the caller already has them.
         :return: Actions in ``[-1, 1]`` ``(batch, action_dim)`` and their Q-values ``(batch,)``.
         """
-        features = critic.extract_features(obs, critic.features_extractor)
+        if features is None:
+            features = critic.extract_features(obs, critic.features_extractor)
         q_net = critic.q_networks[0]
         device_type = features.device.type
 
@@ -240,13 +243,23 @@ class QTOptPolicy(BasePolicy):
             (e.g. the data's next actions).
         :return: Next-state values ``(batch, 1)``.
         """
+        target_features = self.critic_target.extract_features(next_obs, self.critic_target.features_extractor)
         next_actions, _ = self.cem_argmax(
-            self.critic_target, next_obs, self.target_cem_config, candidates=candidates, bfloat16=self.target_cem_bfloat16
+            self.critic_target,
+            next_obs,
+            self.target_cem_config,
+            candidates=candidates,
+            bfloat16=self.target_cem_bfloat16,
+            features=target_features,
         )
         # Each network's estimate averages its heads; the clipped double-Q minimum is taken between the
         # two networks. A minimum over every head of both was measured to drive PickAndPlace values
         # below the -1 / (1 - gamma) floor of the sparse reward.
-        polyak = th.cat(self.critic_target(next_obs, next_actions), dim=1).mean(dim=1, keepdim=True)
+        # The target's features are reused from the search instead of being extracted a second time.
+        chosen = next_actions[:, None, :]
+        polyak = th.stack(
+            [q_values_of_action_samples(q_net, target_features, chosen) for q_net in self.critic_target.q_networks], dim=1
+        ).mean(dim=1)
         lagged = th.cat(self.critic_lagged(next_obs, next_actions), dim=1).mean(dim=1, keepdim=True)
         return th.minimum(polyak, lagged)
 
