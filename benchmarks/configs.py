@@ -34,6 +34,9 @@ class Experiment:
     :param model_kwargs: Extra keyword arguments of the algorithm.
     :param buffer_kwargs: Extra keyword arguments of the replay buffer.
     :param description: What the configuration stands for in the paper.
+    :param same_run_as: Another configuration that differs only in its budget (and so in the buffer's
+        capacity, which matters only once the buffer is full): its runs, cut at this budget, count as
+        runs of this one in the report, so the grid does not train the same thing twice.
     """
 
     env_id: str
@@ -47,6 +50,7 @@ class Experiment:
     model_kwargs: dict[str, Any] = field(default_factory=dict)
     buffer_kwargs: dict[str, Any] = field(default_factory=dict)
     description: str = ""
+    same_run_as: str | None = None
 
 
 QTOPT_KWARGS: dict[str, Any] = dict(
@@ -96,18 +100,37 @@ EXPERIMENTS: dict[str, Experiment] = {
     "fig5_online": Experiment(PICK, ABLATION_BUDGET, buffer="her", offline_steps=0, description="online-only QT-Opt"),
     "fig5_normal": Experiment(PICK, ABLATION_BUDGET, buffer="normal", description="normal buffer, offline + online"),
     # Fig. 6
-    "fig6_paper_mix": Experiment(PICK, ABLATION_BUDGET, description="dynamic, paper PD mixture"),
+    "fig6_paper_mix": Experiment(
+        PICK, ABLATION_BUDGET, description="dynamic, paper PD mixture", same_run_as="pickplace_full_her"
+    ),
     "fig6_pd_episode": Experiment(PICK, ABLATION_BUDGET, offline_mode="pd_episode", description="dynamic, PD per episode"),
     "fig6_random": Experiment(PICK, ABLATION_BUDGET, offline_mode="random", description="dynamic, random bootstrap"),
     # Fig. 7
-    "fig7_her_dynamic": Experiment(PICK, ABLATION_BUDGET, description="HER + dynamic"),
+    "fig7_her_dynamic": Experiment(PICK, ABLATION_BUDGET, description="HER + dynamic", same_run_as="pickplace_full_her"),
     "fig7_hgg_dynamic": Experiment(PICK, ABLATION_BUDGET, hgg=True, description="HGG + dynamic"),
-    "fig7_her_normal": Experiment(PICK, ABLATION_BUDGET, buffer="normal", description="HER + normal"),
+    "fig7_her_normal": Experiment(
+        PICK, ABLATION_BUDGET, buffer="normal", description="HER + normal", same_run_as="fig5_normal"
+    ),
     "fig7_hgg_normal": Experiment(PICK, ABLATION_BUDGET, buffer="normal", hgg=True, description="HGG + normal"),
     # Fig. 8
-    "fig8_30k": Experiment(PICK, ABLATION_BUDGET, description="30k offline steps"),
+    "fig8_30k": Experiment(PICK, ABLATION_BUDGET, description="30k offline steps", same_run_as="pickplace_full_her"),
     "fig8_10k": Experiment(PICK, ABLATION_BUDGET, offline_steps=10_000, description="10k offline steps"),
 }
+
+
+def _check_shared_runs() -> None:
+    """Fail at import if a ``same_run_as`` pair drifts apart in anything but the budget."""
+    for name, experiment in EXPERIMENTS.items():
+        if experiment.same_run_as is None:
+            continue
+        source = EXPERIMENTS[experiment.same_run_as]
+        ignored = {"budget", "description", "same_run_as"}
+        differing = [key for key in vars(experiment) if key not in ignored and vars(experiment)[key] != vars(source)[key]]
+        if differing or source.budget < experiment.budget:
+            raise ValueError(f"{name} cannot share the runs of {experiment.same_run_as}: differs in {differing or 'budget'}")
+
+
+_check_shared_runs()
 
 
 def build(experiment: Experiment, seed: int) -> tuple[BaseAlgorithm, list[BaseCallback]]:

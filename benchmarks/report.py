@@ -2,6 +2,8 @@
 
 For each figure group, one PNG with two panels: success rate against environment steps (offline steps
 included) and against wall-clock time; lines are the mean over seeds with a 95% t-interval.
+A configuration declared ``same_run_as`` another (``configs.py``) also counts that configuration's
+seeds, cut at its own budget.
 
 Example::
 
@@ -10,6 +12,7 @@ Example::
 
 import argparse
 import csv
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -32,14 +35,52 @@ GROUPS = {
 }
 
 
-def load_runs(config: str) -> dict[int, dict[str, np.ndarray]]:
-    """Read every seed's CSV of a configuration into arrays."""
+def read_csvs(config: str) -> dict[int, dict[str, np.ndarray]]:
+    """Read every seed's CSV of one result folder into arrays."""
     runs = {}
     for path in sorted((RESULTS / config).glob("*.csv")):
         rows = list(csv.DictReader(path.open()))
         if rows:
             runs[int(path.stem)] = {key: np.array([float(r[key] or "nan") for r in rows]) for key in rows[0]}
     return runs
+
+
+def load_runs(config: str) -> dict[int, dict[str, np.ndarray]]:
+    """
+    Runs of a configuration: its own CSVs, plus the seeds of its ``same_run_as`` source cut at its budget.
+
+    :param config: Configuration name (a result folder, which need not be in ``configs.py``).
+    :return: Arrays per seed.
+    """
+    runs = read_csvs(config)
+    experiment = shared_runs().get(config)
+    if experiment is not None:
+        for seed, run in read_csvs(experiment.same_run_as).items():
+            keep = run["env_steps"] <= experiment.budget
+            if seed not in runs and keep.any():
+                runs[seed] = {key: values[keep] for key, values in run.items()}
+    return runs
+
+
+def shared_runs() -> dict:
+    """Configurations that borrow the runs of another (imports ``configs.py`` once)."""
+    if not hasattr(shared_runs, "cache"):
+        sys.path.insert(0, str(Path(__file__).parent))
+        from configs import EXPERIMENTS
+
+        shared_runs.cache = {name: e for name, e in EXPERIMENTS.items() if e.same_run_as}
+    return shared_runs.cache
+
+
+def is_finished(config: str, seed: int) -> bool:
+    """A run is finished when it or the run it borrows from reached its budget."""
+    experiment = shared_runs().get(config)
+    if (RESULTS / config / f"{seed}.done").exists():
+        return True
+    if experiment is None:
+        return False
+    source = read_csvs(experiment.same_run_as).get(seed)
+    return source is not None and source["env_steps"].max() >= experiment.budget
 
 
 def mean_interval(values: np.ndarray) -> tuple[float, float]:
@@ -95,7 +136,7 @@ def table() -> str:
         "| configuration | seeds | env steps | final success (mean ± 95% CI) | best success | wall time per run (s) |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
-    for config in sorted(p.name for p in RESULTS.iterdir() if p.is_dir()):
+    for config in sorted({p.name for p in RESULTS.iterdir() if p.is_dir()} | set(shared_runs())):
         runs = load_runs(config)
         if not runs:
             continue
@@ -104,7 +145,7 @@ def table() -> str:
         steps = [int(run["env_steps"][-1]) for run in runs.values()]
         walls = [run["wall_s"][-1] for run in runs.values()]
         mean, half = mean_interval(finals)
-        done = sum((RESULTS / config / f"{seed}.done").exists() for seed in runs)
+        done = sum(is_finished(config, seed) for seed in runs)
         lines.append(
             f"| {config} | {len(runs)} ({done} finished) | {min(steps)}-{max(steps)} | {mean:.2f} ± {half:.2f} | "
             f"{bests.mean():.2f} | {np.mean(walls):.0f} |"

@@ -292,6 +292,19 @@ def test_conservative_penalty_lowers_q_of_actions_absent_from_data():
     assert gaps[1.0] < 0
 
 
+def test_conservative_penalty_is_bounded_and_fades_once_data_action_is_best():
+    model = QTOpt("MlpPolicy", "Pendulum-v1", conservative_weight=1.0, policy_kwargs=TINY_NET, seed=0)
+    model.set_logger(Logger(folder=None, output_formats=[CaptureWriter()]))
+    _fill_constant_action_buffer(model)
+    batch = model.replay_buffer.sample(64)
+    data_q = model.critic(batch.observations, batch.actions)
+    # The data action is one of the candidates, so logsumexp >= Q(data) for every head.
+    assert model._conservative_penalty(batch.observations, data_q).item() >= 0
+    # With every other candidate far below the data action, the penalty vanishes.
+    lowered = tuple(q + 1e3 for q in data_q)
+    assert model._conservative_penalty(batch.observations, lowered).item() == pytest.approx(0.0, abs=1e-4)
+
+
 def test_offline_pretrain_runs_once_after_prefill(reach_env):
     from sb3_qtopt import OfflinePretrainCallback, PDExpertCallback
 

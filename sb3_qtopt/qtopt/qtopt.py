@@ -78,9 +78,13 @@ class QTOpt(OffPolicyAlgorithm):
         the target CEM: the max can only get closer to the true one, and with expert data the expert's next
         action is often the best there is.
     :param conservative_weight: Weight of a conservative (CQL-style) penalty
-        ``logsumexp_j Q(s, a_j) - Q(s, a_data)`` over uniformly random actions ``a_j``. It keeps the CEM
-        from exploiting over-estimated actions that the data never tried, which matters when learning
-        starts from a fixed offline data set (PD-expert data); 0 disables it (plain QT-Opt).
+        ``logsumexp_j Q(s, a_j) - Q(s, a_data)``, the ``a_j`` being the data action itself, uniformly random
+        actions and the online critic's own CEM maximiser at ``s``. It is the cross-entropy of "the data
+        action is the best candidate": it pushes down exactly the action the CEM would pick, keeping it from
+        exploiting over-estimated actions the data never tried, and it fades once those are below the data
+        action (without the data action in the set, the CEM maximiser was measured to be pushed down without
+        bound, to Q of about -1000). Matters when learning starts from a fixed offline data set (PD-expert
+        data); 0 disables it (plain QT-Opt).
     :param conservative_samples: Random actions per state for the conservative penalty.
     :param target_bounds: Optional ``(low, high)`` clip of the TD targets to the range the returns can
         take, e.g. ``(-1 / (1 - gamma), 0)`` for panda-gym's sparse -1/0 reward; keeps bootstrapping
@@ -318,14 +322,26 @@ class QTOpt(OffPolicyAlgorithm):
     def _conservative_penalty(
         self, observations: th.Tensor | dict[str, th.Tensor], data_q: tuple[th.Tensor, ...]
     ) -> th.Tensor:
-        """Sum over heads of ``mean_s [logsumexp_j Q(s, a_j) - Q(s, a_data)]`` with uniformly random ``a_j``."""
+        """
+        Sum over heads of ``mean_s [logsumexp_j Q(s, a_j) - Q(s, a_data)]`` (always >= 0); the ``a_j`` are the
+        data action, uniformly random actions and the CEM maximiser of the online critic (found without
+        gradient, with the target CEM settings).
+        """
         features = self.critic.extract_features(observations, self.critic.features_extractor)
         random_actions = th.rand(features.shape[0], self.conservative_samples, self.policy.action_dim, device=features.device)
-        random_actions = random_actions * 2 - 1
+        with th.no_grad():
+            greedy_actions, _ = self.policy.cem_argmax(
+                self.critic,
+                observations,
+                self.policy.target_cem_config,
+                bfloat16=self.policy.target_cem_bfloat16,
+                features=features.detach(),
+            )
+        actions = th.cat([random_actions * 2 - 1, greedy_actions[:, None, :]], dim=1)
         penalty = th.zeros((), device=features.device)
         for q_net, q_data in zip(self.critic.q_networks, data_q, strict=True):
-            q_random = q_values_of_action_samples(q_net, features, random_actions)
-            penalty = penalty + (th.logsumexp(q_random, dim=1) - q_data.squeeze(1)).mean()
+            q_candidates = th.cat([q_data, q_values_of_action_samples(q_net, features, actions)], dim=1)
+            penalty = penalty + (th.logsumexp(q_candidates, dim=1) - q_data.squeeze(1)).mean()
         return penalty
 
     def td_target(self, replay_data: ReplayBufferSamples | DictReplayBufferSamples | GoalReplayBufferSamples) -> th.Tensor:
