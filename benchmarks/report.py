@@ -39,6 +39,8 @@ def read_csvs(config: str) -> dict[int, dict[str, np.ndarray]]:
     """Read every seed's CSV of one result folder into arrays."""
     runs = {}
     for path in sorted((RESULTS / config).glob("*.csv")):
+        if not path.stem.isdigit():  # not a runner's <seed>.csv (e.g. the offline probe's tables)
+            continue
         rows = list(csv.DictReader(path.open()))
         if rows:
             runs[int(path.stem)] = {key: np.array([float(r[key] or "nan") for r in rows]) for key in rows[0]}
