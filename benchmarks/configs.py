@@ -93,12 +93,21 @@ EXPERIMENTS: dict[str, Experiment] = {
         model_kwargs=dict(conservative_weight=0.1, conservative_samples=4),
         description="headline + conservative penalty 0.1",
     ),
+    "pickplace_normal_her": Experiment(
+        PICK, BUDGET, buffer="normal", description="headline with a normal buffer: offline data kept, sampled uniformly"
+    ),
     "pickplace_tqc_her": Experiment(PICK, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="TQC + HER"),
     "push_full_her": Experiment(PUSH, BUDGET, description="PD 30k + dynamic buffer + HER + EBP"),
     "push_tqc_her": Experiment(PUSH, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="TQC + HER"),
     # Fig. 5
     "fig5_online": Experiment(PICK, ABLATION_BUDGET, buffer="her", offline_steps=0, description="online-only QT-Opt"),
-    "fig5_normal": Experiment(PICK, ABLATION_BUDGET, buffer="normal", description="normal buffer, offline + online"),
+    "fig5_normal": Experiment(
+        PICK,
+        ABLATION_BUDGET,
+        buffer="normal",
+        description="normal buffer, offline + online",
+        same_run_as="pickplace_normal_her",
+    ),
     # Fig. 6
     "fig6_paper_mix": Experiment(
         PICK, ABLATION_BUDGET, description="dynamic, paper PD mixture", same_run_as="pickplace_full_her"

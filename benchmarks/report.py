@@ -20,7 +20,7 @@ from scipy import stats
 
 RESULTS = Path(__file__).parent / "results"
 GROUPS = {
-    "headline_pickplace": ["pickplace_full_her", "pickplace_full_hgg", "pickplace_tqc_her"],
+    "headline_pickplace": ["pickplace_full_her", "pickplace_full_hgg", "pickplace_normal_her", "pickplace_tqc_her"],
     "headline_push": ["push_full_her", "push_tqc_her"],
     # First attempts: minimum over all four target heads (+ conservative penalty 0.1), tau 0.005 or 0.05.
     "pickplace_target_fix": [
