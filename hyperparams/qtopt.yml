@@ -84,10 +84,12 @@ PandaSlide-v3:
 
 # The paper's full method: PD-expert offline data (30k steps, the paper's mixture), the dynamic
 # offline/online buffer with energy-based prioritisation (EBP) and HER, plus two additions of ours:
-# offline pre-training (5k gradient steps) and a small conservative penalty on unseen actions.
+# offline pre-training (5k gradient steps) and bounded fast targets (tau 0.05, a lagged copy every
+# 200 steps, targets clipped to [-1/(1-gamma), 0]).
 # Same settings as benchmarks/configs.py "pickplace_full_her" (256x256, batch 256).
-# success: 0.76 (50 test episodes) after 150k env steps incl. 30k offline (best 0.82 at 140k), seed 0,
-#   3390 s on 2 CPU cores: python benchmarks/run.py --configs pickplace_full_her --seeds 0
+# success: 0.82 +- 0.15 (mean, 95% CI over seeds 0/1/2: 0.76 / 0.88 / 0.82; 50 test episodes) after 150k
+#   env steps incl. 30k offline, 3390-3956 s per run on one core of a 2-core CPU (2026-12-12):
+#   python benchmarks/run.py --configs pickplace_full_her --seeds 0 1 2 --jobs 2
 #   (the benchmark runner builds the same model as this entry; n_timesteps counts online steps only).
 PandaPickAndPlace-v3:
   <<: *her-defaults
