@@ -93,8 +93,15 @@ def mean_interval(values: np.ndarray) -> tuple[float, float]:
     return mean, float(stats.t.ppf(0.975, len(values) - 1) * stats.sem(values))
 
 
+def longest(runs: dict[int, dict[str, np.ndarray]]) -> dict[int, dict[str, np.ndarray]]:
+    """The seeds that got furthest: a run still in progress would otherwise cut every curve to its length."""
+    length = max(len(run["success_rate"]) for run in runs.values())
+    return {seed: run for seed, run in runs.items() if len(run["success_rate"]) == length}
+
+
 def aligned(runs: dict[int, dict[str, np.ndarray]], key: str) -> tuple[np.ndarray, np.ndarray]:
-    """Success rates of all seeds over their common evaluation points."""
+    """Success rates of the seeds that got furthest, over their common evaluation points."""
+    runs = longest(runs)
     length = min(len(run["success_rate"]) for run in runs.values())
     x = np.mean([run[key][:length] for run in runs.values()], axis=0)
     y = np.array([run["success_rate"][:length] for run in runs.values()])
@@ -134,22 +141,26 @@ def plot_group(name: str, configs: list[str]) -> Path | None:
 
 
 def table() -> str:
+    """Markdown table over the seeds that got furthest per configuration; shorter (running) seeds are only counted."""
     lines = [
         "| configuration | seeds | env steps | final success (mean ± 95% CI) | best success | wall time per run (s) |",
         "| --- | --- | --- | --- | --- | --- |",
     ]
     for config in sorted({p.name for p in RESULTS.iterdir() if p.is_dir()} | set(shared_runs())):
-        runs = load_runs(config)
-        if not runs:
+        all_runs = load_runs(config)
+        if not all_runs:
             continue
+        runs = longest(all_runs)
         finals = np.array([run["success_rate"][-1] for run in runs.values()])
         bests = np.array([run["success_rate"].max() for run in runs.values()])
         steps = [int(run["env_steps"][-1]) for run in runs.values()]
         walls = [run["wall_s"][-1] for run in runs.values()]
         mean, half = mean_interval(finals)
-        done = sum(is_finished(config, seed) for seed in runs)
+        done = sum(is_finished(config, seed) for seed in all_runs)
+        shorter = len(all_runs) - len(runs)
+        seeds = f"{len(runs)} ({done} finished{f', {shorter} shorter not in the mean' if shorter else ''})"
         lines.append(
-            f"| {config} | {len(runs)} ({done} finished) | {min(steps)}-{max(steps)} | {mean:.2f} ± {half:.2f} | "
+            f"| {config} | {seeds} | {min(steps)}-{max(steps)} | {mean:.2f} ± {half:.2f} | "
             f"{bests.mean():.2f} | {np.mean(walls):.0f} |"
         )
     return "\n".join(lines)
