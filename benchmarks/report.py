@@ -49,7 +49,8 @@ def read_csvs(config: str) -> dict[int, dict[str, np.ndarray]]:
 
 def load_runs(config: str) -> dict[int, dict[str, np.ndarray]]:
     """
-    Runs of a configuration: its own CSVs, plus the seeds of its ``same_run_as`` source cut at its budget.
+    Runs of a configuration: its own CSVs, plus the seeds of its ``same_run_as`` source (and that source's
+    sources) cut at its budget.
 
     :param config: Configuration name (a result folder, which need not be in ``configs.py``).
     :return: Arrays per seed.
@@ -57,7 +58,7 @@ def load_runs(config: str) -> dict[int, dict[str, np.ndarray]]:
     runs = read_csvs(config)
     experiment = shared_runs().get(config)
     if experiment is not None:
-        for seed, run in read_csvs(experiment.same_run_as).items():
+        for seed, run in load_runs(experiment.same_run_as).items():
             keep = run["env_steps"] <= experiment.budget
             if seed not in runs and keep.any():
                 runs[seed] = {key: values[keep] for key, values in run.items()}
@@ -74,15 +75,12 @@ def shared_runs() -> dict:
     return shared_runs.cache
 
 
-def is_finished(config: str, seed: int) -> bool:
-    """A run is finished when it or the run it borrows from reached its budget."""
+def is_finished(config: str, seed: int, run: dict[str, np.ndarray]) -> bool:
+    """A run is finished when the runner marked it done or, borrowed, when it reaches the budget."""
     experiment = shared_runs().get(config)
     if (RESULTS / config / f"{seed}.done").exists():
         return True
-    if experiment is None:
-        return False
-    source = read_csvs(experiment.same_run_as).get(seed)
-    return source is not None and source["env_steps"].max() >= experiment.budget
+    return experiment is not None and run["env_steps"].max() >= experiment.budget
 
 
 def mean_interval(values: np.ndarray) -> tuple[float, float]:
@@ -100,11 +98,10 @@ def longest(runs: dict[int, dict[str, np.ndarray]]) -> dict[int, dict[str, np.nd
 
 
 def aligned(runs: dict[int, dict[str, np.ndarray]], key: str) -> tuple[np.ndarray, np.ndarray]:
-    """Success rates of the seeds that got furthest, over their common evaluation points."""
+    """Success rates of the seeds that got furthest (all with the same evaluation points) and their mean x."""
     runs = longest(runs)
-    length = min(len(run["success_rate"]) for run in runs.values())
-    x = np.mean([run[key][:length] for run in runs.values()], axis=0)
-    y = np.array([run["success_rate"][:length] for run in runs.values()])
+    x = np.mean([run[key] for run in runs.values()], axis=0)
+    y = np.array([run["success_rate"] for run in runs.values()])
     return x, y
 
 
@@ -156,7 +153,7 @@ def table() -> str:
         steps = [int(run["env_steps"][-1]) for run in runs.values()]
         walls = [run["wall_s"][-1] for run in runs.values()]
         mean, half = mean_interval(finals)
-        done = sum(is_finished(config, seed) for seed in all_runs)
+        done = sum(is_finished(config, seed, run) for seed, run in all_runs.items())
         shorter = len(all_runs) - len(runs)
         seeds = f"{len(runs)} ({done} finished{f', {shorter} shorter not in the mean' if shorter else ''})"
         lines.append(
