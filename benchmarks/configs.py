@@ -8,13 +8,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import gymnasium as gym
 from sb3_contrib import TQC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.her import HerReplayBuffer
 
-from sb3_qtopt import EnergyDynamicBuffer, HerHggReplayBuffer, HGGGoalWrapper, QTOpt
+from sb3_qtopt import EnergyDynamicBuffer, HerHggReplayBuffer, HGGGoalWrapper, QTOpt, SeededResetWrapper
 
 
 @dataclass
@@ -142,6 +143,10 @@ def _check_shared_runs() -> None:
 _check_shared_runs()
 
 
+def _seeded_hgg_env(env: gym.Env) -> gym.Env:
+    return HGGGoalWrapper(SeededResetWrapper(env))
+
+
 def build(experiment: Experiment, seed: int) -> tuple[BaseAlgorithm, list[BaseCallback]]:
     """
     Build the model and its pre-learning callbacks for one run.
@@ -152,7 +157,7 @@ def build(experiment: Experiment, seed: int) -> tuple[BaseAlgorithm, list[BaseCa
     """
     from sb3_qtopt import OfflinePretrainCallback, PDExpertCallback
 
-    wrapper = HGGGoalWrapper if experiment.hgg else None
+    wrapper = _seeded_hgg_env if experiment.hgg else SeededResetWrapper
     env = make_vec_env(experiment.env_id, n_envs=1, seed=seed, wrapper_class=wrapper)
     buffer_size = experiment.budget + 1_000
     if experiment.buffer == "her":

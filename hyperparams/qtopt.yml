@@ -7,7 +7,9 @@
 # As in rl-zoo3's own files, the replay_buffer_class / replay_buffer_kwargs / policy_kwargs strings
 # are evaluated by the zoo; QTOpt, HerHggReplayBuffer, EnergyDynamicBuffer, HGGGoalWrapper,
 # PDExpertCallback and the sb3_qtopt package can be named there without an import.
-# env_wrapper and callback take dotted import paths.
+# env_wrapper and callback take dotted import paths. The object tasks wrap their env in
+# sb3_qtopt.SeededResetWrapper: panda-gym v3 reseeds Push/PickAndPlace/Stack from OS entropy at every
+# unseeded reset, so without it two runs with the same --seed differ from their second episode on.
 
 # Any other environment (Box observations; goal-conditioned Dict envs need their own entry,
 # see PandaReach-v3, or -params policy:"'MultiInputPolicy'").
@@ -66,7 +68,9 @@ PandaPush-v3: &her-defaults
   target_cem_samples: 32
   target_cem_elites: 4
   target_cem_iterations: 2
-  env_wrapper: sb3_qtopt.buffers.HGGGoalWrapper
+  env_wrapper:
+    - sb3_qtopt.SeededResetWrapper
+    - sb3_qtopt.buffers.HGGGoalWrapper
   replay_buffer_class: HerHggReplayBuffer
   replay_buffer_kwargs: "dict(
     goal_selection_strategy='future',
@@ -101,7 +105,7 @@ PandaPickAndPlace-v3:
   target_bounds: [-20.0, 0.0]
   target_cem_samples: 16
   target_cem_iterations: 1
-  env_wrapper: null
+  env_wrapper: sb3_qtopt.SeededResetWrapper
   replay_buffer_class: EnergyDynamicBuffer
   replay_buffer_kwargs: "dict(
     goal_selection_strategy='future',
@@ -125,7 +129,7 @@ PandaStack-v3:
   <<: *her-defaults
   # success: not measured at full length
   n_timesteps: !!float 3e6
-  env_wrapper: null
+  env_wrapper: sb3_qtopt.SeededResetWrapper
   replay_buffer_kwargs: "dict(
     goal_selection_strategy='future',
     n_sampled_goal=4,

@@ -2,6 +2,7 @@
 
 from sb3_qtopt.buffers import EnergyDynamicBuffer, HerHggReplayBuffer, HGGGoalWrapper
 from sb3_qtopt.common.callbacks import OfflinePretrainCallback
+from sb3_qtopt.common.wrappers import SeededResetWrapper
 from sb3_qtopt.experts import OfflineDataset, PDExpertCallback, PDMixture
 from sb3_qtopt.qtopt import QTOpt
 from sb3_qtopt.version import __version__
@@ -15,5 +16,6 @@ __all__ = [
     "PDExpertCallback",
     "PDMixture",
     "QTOpt",
+    "SeededResetWrapper",
     "__version__",
 ]

@@ -96,7 +96,8 @@ def collect_offline_dataset(
     the terminal observation is taken from ``infos[i]["terminal_observation"]`` like SB3 does.
 
     panda-gym v3 draws an unseeded task RNG at every reset without a seed, so only the episode
-    plans and random actions (and the first episode of each env) follow ``seed``.
+    plans and random actions (and the first episode of each env) follow ``seed``, unless the envs are
+    wrapped in :class:`sb3_qtopt.SeededResetWrapper`: then the whole dataset does.
 
     :param env: The VecEnv to roll out on (it is reset first), or an env id to make a single-env one.
     :param n_steps: Number of transitions to record.
