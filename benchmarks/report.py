@@ -35,6 +35,19 @@ GROUPS = {
 }
 
 
+# The paper's ablation claims, as (figure, claim, configuration said to be better, the one said to be worse).
+CLAIMS = [
+    ("5", "offline + online data (normal buffer) beat online only", "fig5_normal", "fig5_online"),
+    ("5", "offline + online data (dynamic buffer) beat online only", "fig6_paper_mix", "fig5_online"),
+    ("5-7", "the dynamic buffer beats a normal buffer", "fig7_her_dynamic", "fig7_her_normal"),
+    ("6", "the paper's PD mixture beats PD per episode", "fig6_paper_mix", "fig6_pd_episode"),
+    ("6", "the paper's PD mixture beats random bootstrap data", "fig6_paper_mix", "fig6_random"),
+    ("7", "HGG beats HER (dynamic buffer)", "fig7_hgg_dynamic", "fig7_her_dynamic"),
+    ("7", "HGG beats HER (normal buffer)", "fig7_hgg_normal", "fig7_her_normal"),
+    ("8", "30k offline steps beat 10k", "fig8_30k", "fig8_10k"),
+]
+
+
 def read_csvs(config: str) -> dict[int, dict[str, np.ndarray]]:
     """Read every seed's CSV of one result folder into arrays."""
     runs = {}
@@ -163,11 +176,38 @@ def table() -> str:
     return "\n".join(lines)
 
 
+def final_successes(config: str) -> np.ndarray:
+    """Final success rate of every finished run of a configuration."""
+    return np.array([run["success_rate"][-1] for seed, run in load_runs(config).items() if is_finished(config, seed, run)])
+
+
+def claims_table() -> str:
+    """The paper's ablation claims against our final success rates, with Welch's t-test over seeds."""
+    lines = [
+        "| figure | claim | better (per seed) | worse (per seed) | difference | Welch p (two-sided) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for figure, claim, better, worse in CLAIMS:
+        high, low = final_successes(better), final_successes(worse)
+        if len(high) == 0 or len(low) == 0:
+            continue
+        p_value = stats.ttest_ind(high, low, equal_var=False).pvalue if min(len(high), len(low)) > 1 else float("nan")
+
+        def seeds(values: np.ndarray) -> str:
+            return " / ".join(f"{value:.2f}" for value in values)
+
+        lines.append(
+            f"| {figure} | {claim} | {better}: {seeds(high)} | {worse}: {seeds(low)} | "
+            f"{high.mean() - low.mean():+.2f} | {p_value:.3f} |"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.parse_args()
     images = [path for name, configs in GROUPS.items() if (path := plot_group(name, configs))]
-    markdown = table()
+    markdown = table() + "\n\nPaper claims (final success of finished runs):\n\n" + claims_table()
     (RESULTS / "results.md").write_text(markdown + "\n")
     print(markdown)
     for image in images:
