@@ -3,9 +3,9 @@
 import gymnasium as gym
 import numpy as np
 import torch as th
+from conftest import TINY_NET
 from stable_baselines3.common.env_util import make_vec_env
 
-from conftest import TINY_NET
 from sb3_qtopt import EnergyDynamicBuffer, OfflinePretrainCallback, PDExpertCallback, QTOpt, SeededResetWrapper
 
 PICK = "PandaPickAndPlace-v3"
