@@ -50,7 +50,8 @@ PandaReach-v3:
 # through HGGGoalWrapper; evaluation episodes keep their real goals (the wrapper's goal queue is only
 # filled by the training buffer).
 PandaPush-v3: &her-defaults
-  # success: not measured at full length (benchmarks/configs.py "push_full_her" is the PD-data variant)
+  # success: not measured at full length. The PD-data variant (PickAndPlace-style settings below,
+  # benchmarks/configs.py "push_full_her") reached 0.82 / 0.88 at 150k env steps (seeds 0 / 1).
   n_timesteps: !!float 1e6
   policy: 'MultiInputPolicy'
   buffer_size: 1000000
@@ -95,6 +96,9 @@ PandaSlide-v3:
 #   env steps incl. 30k offline, 3390-3956 s per run on one core of a 2-core CPU (2026-12-12):
 #   python benchmarks/run.py --configs pickplace_full_her --seeds 0 1 2 --jobs 2
 #   (the benchmark runner builds the same model as this entry; n_timesteps counts online steps only).
+# Faster on this task, though not the paper's method: a normal buffer (HerHggReplayBuffer, offline data
+#   kept, uniform sampling) reached 0.86 / 0.86 at 150k and >= 0.8 from 90-95k (seeds 0 / 1;
+#   benchmarks/configs.py "pickplace_normal_her").
 PandaPickAndPlace-v3:
   <<: *her-defaults
   n_timesteps: !!float 1.2e5
