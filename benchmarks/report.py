@@ -13,6 +13,7 @@ Example::
 import argparse
 import csv
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +46,12 @@ CLAIMS = [
     ("7", "HGG beats HER (dynamic buffer)", "fig7_hgg_dynamic", "fig7_her_dynamic"),
     ("7", "HGG beats HER (normal buffer)", "fig7_hgg_normal", "fig7_her_normal"),
     ("8", "30k offline steps beat 10k", "fig8_30k", "fig8_10k"),
+    ("headline", "QT-Opt full method beats TQC + HER (PickAndPlace)", "pickplace_full_her", "pickplace_tqc_her"),
+    ("headline", "QT-Opt full method beats TQC + HER (Push)", "push_full_her", "push_tqc_her"),
+    ("headline", "the dynamic buffer beats a normal buffer at 150k", "pickplace_full_her", "pickplace_normal_her"),
 ]
+# Success rate the brief asks the headline runs to reach.
+TARGET_SUCCESS = 0.8
 
 
 def read_csvs(config: str) -> dict[int, dict[str, np.ndarray]]:
@@ -176,6 +182,25 @@ def table() -> str:
     return "\n".join(lines)
 
 
+def per_seed_table(configs: list[str]) -> str:
+    """Finished runs seed by seed: final success, first evaluation at the target success, wall time."""
+    lines = [
+        f"| configuration | seed | env steps | final success | best success | first eval >= {TARGET_SUCCESS} | wall s |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for config in configs:
+        for seed, run in sorted(load_runs(config).items()):
+            if not is_finished(config, seed, run):
+                continue
+            reached = np.flatnonzero(run["success_rate"] >= TARGET_SUCCESS)
+            first = f"{int(run['env_steps'][reached[0]])}" if len(reached) else "never"
+            lines.append(
+                f"| {config} | {seed} | {int(run['env_steps'][-1])} | {run['success_rate'][-1]:.2f} | "
+                f"{run['success_rate'].max():.2f} | {first} | {run['wall_s'][-1]:.0f} |"
+            )
+    return "\n".join(lines)
+
+
 def final_successes(config: str) -> np.ndarray:
     """Final success rate of every finished run of a configuration."""
     return np.array([run["success_rate"][-1] for seed, run in load_runs(config).items() if is_finished(config, seed, run)])
@@ -191,14 +216,19 @@ def claims_table() -> str:
         high, low = final_successes(better), final_successes(worse)
         if len(high) == 0 or len(low) == 0:
             continue
-        p_value = stats.ttest_ind(high, low, equal_var=False).pvalue if min(len(high), len(low)) > 1 else float("nan")
+        if min(len(high), len(low)) > 1:
+            with warnings.catch_warnings():  # identical per-seed values only make the test less precise
+                warnings.simplefilter("ignore", RuntimeWarning)
+                p_text = f"{stats.ttest_ind(high, low, equal_var=False).pvalue:.3f}"
+        else:
+            p_text = "needs 2 seeds per arm"
 
         def seeds(values: np.ndarray) -> str:
             return " / ".join(f"{value:.2f}" for value in values)
 
         lines.append(
             f"| {figure} | {claim} | {better}: {seeds(high)} | {worse}: {seeds(low)} | "
-            f"{high.mean() - low.mean():+.2f} | {p_value:.3f} |"
+            f"{high.mean() - low.mean():+.2f} | {p_text} |"
         )
     return "\n".join(lines)
 
@@ -207,7 +237,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.parse_args()
     images = [path for name, configs in GROUPS.items() if (path := plot_group(name, configs))]
-    markdown = table() + "\n\nPaper claims (final success of finished runs):\n\n" + claims_table()
+    headline = GROUPS["headline_pickplace"] + GROUPS["headline_push"]
+    markdown = (
+        table()
+        + "\n\nHeadline runs, seed by seed (finished runs):\n\n"
+        + per_seed_table(headline)
+        + "\n\nPaper claims (final success of finished runs):\n\n"
+        + claims_table()
+    )
     (RESULTS / "results.md").write_text(markdown + "\n")
     print(markdown)
     for image in images:
