@@ -51,7 +51,7 @@ PandaReach-v3:
 # filled by the training buffer).
 PandaPush-v3: &her-defaults
   # success: not measured at full length. The PD-data variant (PickAndPlace-style settings below,
-  # benchmarks/configs.py "push_full_her") reached 0.82 / 0.88 at 150k env steps (seeds 0 / 1).
+  # benchmarks/configs.py "push_full_her") reached 0.82 / 0.88 / 0.84 at 150k env steps (seeds 0 / 1 / 2).
   n_timesteps: !!float 1e6
   policy: 'MultiInputPolicy'
   buffer_size: 1000000
