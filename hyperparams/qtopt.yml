@@ -97,7 +97,7 @@ PandaSlide-v3:
 #   python benchmarks/run.py --configs pickplace_full_her --seeds 0 1 2 --jobs 2
 #   (the benchmark runner builds the same model as this entry; n_timesteps counts online steps only).
 # Faster on this task, though not the paper's method: a normal buffer (HerHggReplayBuffer, offline data
-#   kept, uniform sampling) reached 0.86 / 0.86 at 150k and >= 0.8 from 90-95k (seeds 0 / 1;
+#   kept, uniform sampling) reached 0.86 / 0.86 / 0.80 at 150k and >= 0.8 from 85-95k (seeds 0 / 1 / 2;
 #   benchmarks/configs.py "pickplace_normal_her").
 PandaPickAndPlace-v3:
   <<: *her-defaults
