@@ -189,9 +189,7 @@ def per_seed_table(configs: list[str]) -> str:
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for config in configs:
-        for seed, run in sorted(load_runs(config).items()):
-            if not is_finished(config, seed, run):
-                continue
+        for seed, run in sorted(finished_runs(config).items()):
             reached = np.flatnonzero(run["success_rate"] >= TARGET_SUCCESS)
             first = f"{int(run['env_steps'][reached[0]])}" if len(reached) else "never"
             lines.append(
@@ -201,9 +199,14 @@ def per_seed_table(configs: list[str]) -> str:
     return "\n".join(lines)
 
 
+def finished_runs(config: str) -> dict[int, dict[str, np.ndarray]]:
+    """The finished runs of a configuration, by seed."""
+    return {seed: run for seed, run in load_runs(config).items() if is_finished(config, seed, run)}
+
+
 def final_successes(config: str) -> np.ndarray:
     """Final success rate of every finished run of a configuration."""
-    return np.array([run["success_rate"][-1] for seed, run in load_runs(config).items() if is_finished(config, seed, run)])
+    return np.array([run["success_rate"][-1] for run in finished_runs(config).values()])
 
 
 def claims_table() -> str:
