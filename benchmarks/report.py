@@ -7,7 +7,8 @@ seeds, cut at its own budget.
 
 Example::
 
-    python benchmarks/report.py            # writes benchmarks/results/*.png and results.md
+    python benchmarks/report.py                  # writes benchmarks/results/*.png and results.md
+    python benchmarks/report.py --finished-only  # leaves out runs still in progress (for a commit)
 """
 
 import argparse
@@ -52,6 +53,8 @@ CLAIMS = [
 ]
 # Success rate the brief asks the headline runs to reach.
 TARGET_SUCCESS = 0.8
+# Set by ``--finished-only``: runs still in progress are left out of every figure and table.
+FINISHED_ONLY = False
 
 
 def read_csvs(config: str) -> dict[int, dict[str, np.ndarray]]:
@@ -68,6 +71,16 @@ def read_csvs(config: str) -> dict[int, dict[str, np.ndarray]]:
 
 def load_runs(config: str) -> dict[int, dict[str, np.ndarray]]:
     """
+    Runs of a configuration to report: all of them, or with ``--finished-only`` the finished ones.
+
+    A result folder whose configuration left ``configs.py`` (an earlier version, kept as a record) cannot
+    be in progress, so its stopped runs are always reported.
+    """
+    return finished_runs(config) if FINISHED_ONLY and config in experiments() else all_runs(config)
+
+
+def all_runs(config: str) -> dict[int, dict[str, np.ndarray]]:
+    """
     Runs of a configuration: its own CSVs, plus the seeds of its ``same_run_as`` source (and that source's
     sources) cut at its budget.
 
@@ -77,21 +90,26 @@ def load_runs(config: str) -> dict[int, dict[str, np.ndarray]]:
     runs = read_csvs(config)
     experiment = shared_runs().get(config)
     if experiment is not None:
-        for seed, run in load_runs(experiment.same_run_as).items():
+        for seed, run in all_runs(experiment.same_run_as).items():
             keep = run["env_steps"] <= experiment.budget
             if seed not in runs and keep.any():
                 runs[seed] = {key: values[keep] for key, values in run.items()}
     return runs
 
 
-def shared_runs() -> dict:
-    """Configurations that borrow the runs of another (imports ``configs.py`` once)."""
-    if not hasattr(shared_runs, "cache"):
+def experiments() -> dict:
+    """The runner's grid, ``configs.EXPERIMENTS`` (imported once)."""
+    if not hasattr(experiments, "cache"):
         sys.path.insert(0, str(Path(__file__).parent))
         from configs import EXPERIMENTS
 
-        shared_runs.cache = {name: e for name, e in EXPERIMENTS.items() if e.same_run_as}
-    return shared_runs.cache
+        experiments.cache = EXPERIMENTS
+    return experiments.cache
+
+
+def shared_runs() -> dict:
+    """Configurations that borrow the runs of another."""
+    return {name: experiment for name, experiment in experiments().items() if experiment.same_run_as}
 
 
 def is_finished(config: str, seed: int, run: dict[str, np.ndarray]) -> bool:
@@ -163,17 +181,17 @@ def table() -> str:
         "| --- | --- | --- | --- | --- | --- |",
     ]
     for config in sorted({p.name for p in RESULTS.iterdir() if p.is_dir()} | set(shared_runs())):
-        all_runs = load_runs(config)
-        if not all_runs:
+        reported = load_runs(config)
+        if not reported:
             continue
-        runs = longest(all_runs)
+        runs = longest(reported)
         finals = np.array([run["success_rate"][-1] for run in runs.values()])
         bests = np.array([run["success_rate"].max() for run in runs.values()])
         steps = [int(run["env_steps"][-1]) for run in runs.values()]
         walls = [run["wall_s"][-1] for run in runs.values()]
         mean, half = mean_interval(finals)
-        done = sum(is_finished(config, seed, run) for seed, run in all_runs.items())
-        shorter = len(all_runs) - len(runs)
+        done = sum(is_finished(config, seed, run) for seed, run in reported.items())
+        shorter = len(reported) - len(runs)
         seeds = f"{len(runs)} ({done} finished{f', {shorter} shorter not in the mean' if shorter else ''})"
         lines.append(
             f"| {config} | {seeds} | {min(steps)}-{max(steps)} | {mean:.2f} ± {half:.2f} | "
@@ -201,7 +219,7 @@ def per_seed_table(configs: list[str]) -> str:
 
 def finished_runs(config: str) -> dict[int, dict[str, np.ndarray]]:
     """The finished runs of a configuration, by seed."""
-    return {seed: run for seed, run in load_runs(config).items() if is_finished(config, seed, run)}
+    return {seed: run for seed, run in all_runs(config).items() if is_finished(config, seed, run)}
 
 
 def final_successes(config: str) -> np.ndarray:
@@ -222,7 +240,8 @@ def claims_table() -> str:
         if min(len(high), len(low)) > 1:
             with warnings.catch_warnings():  # identical per-seed values only make the test less precise
                 warnings.simplefilter("ignore", RuntimeWarning)
-                p_text = f"{stats.ttest_ind(high, low, equal_var=False).pvalue:.3f}"
+                p_value = stats.ttest_ind(high, low, equal_var=False).pvalue
+                p_text = "< 0.001" if p_value < 0.001 else f"{p_value:.3f}"
         else:
             p_text = "needs 2 seeds per arm"
 
@@ -237,8 +256,10 @@ def claims_table() -> str:
 
 
 def main() -> None:
+    global FINISHED_ONLY
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.parse_args()
+    parser.add_argument("--finished-only", action="store_true", help="leave out runs still in progress")
+    FINISHED_ONLY = parser.parse_args().finished_only
     images = [path for name, configs in GROUPS.items() if (path := plot_group(name, configs))]
     headline = GROUPS["headline_pickplace"] + GROUPS["headline_push"]
     markdown = (
