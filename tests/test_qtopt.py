@@ -104,7 +104,10 @@ def test_defaults_learn_panda_reach():
     writer = CaptureWriter()
     model.set_logger(Logger(folder=None, output_formats=[writer]))
     model.learn(2000, log_interval=10)
-    assert success_rate(model, "PandaReach-v3", n_episodes=20, seed=1000) >= 0.9
+    # Training is not bit-repeatable across machines (panda-gym draws unseeded goals from OS entropy, and
+    # float results differ between CPUs), so the bound leaves room for a run's spread: 9 local runs scored
+    # 0.98-1.0 on 50 test episodes and an untrained policy 0.02-0.10. CI once drew 0.85 on 20 episodes.
+    assert success_rate(model, "PandaReach-v3", n_episodes=50, seed=1000) >= 0.8
     assert {"train/critic_loss", "train/q_mean", "train/target_q_mean", "train/n_updates", "rollout/success_rate"} <= (
         writer.keys
     )
