@@ -122,14 +122,6 @@ EXPERIMENTS: dict[str, Experiment] = {
         PICK, ABLATION_BUDGET, buffer="normal", description="HER + normal", same_run_as="fig5_normal"
     ),
     "fig7_hgg_normal": Experiment(PICK, ABLATION_BUDGET, buffer="normal", hgg=True, description="HGG + normal"),
-    # Follow-up to Fig. 7: HGG goals of the headline runs had all settled on the table (benchmarks/hgg_goals.py).
-    "fig7_hgg_dynamic_real50": Experiment(
-        PICK,
-        ABLATION_BUDGET,
-        hgg=True,
-        buffer_kwargs=dict(hgg_real_goal_share=0.5),
-        description="HGG + dynamic, half of the episodes keep their real goal",
-    ),
     # Fig. 8
     "fig8_30k": Experiment(PICK, ABLATION_BUDGET, description="30k offline steps", same_run_as="pickplace_full_her"),
     "fig8_10k": Experiment(PICK, ABLATION_BUDGET, offline_steps=10_000, description="10k offline steps"),

@@ -34,7 +34,6 @@ GROUPS = {
     "fig6": ["fig6_paper_mix", "fig6_pd_episode", "fig6_random"],
     "fig7": ["fig7_her_dynamic", "fig7_hgg_dynamic", "fig7_her_normal", "fig7_hgg_normal"],
     "fig8": ["fig8_30k", "fig8_10k"],
-    "hgg_real_goals": ["fig7_hgg_dynamic", "fig7_hgg_dynamic_real50", "fig7_her_dynamic"],
 }
 
 
@@ -48,7 +47,6 @@ CLAIMS = [
     ("7", "HGG beats HER (dynamic buffer)", "fig7_hgg_dynamic", "fig7_her_dynamic"),
     ("7", "HGG beats HER (normal buffer)", "fig7_hgg_normal", "fig7_her_normal"),
     ("8", "30k offline steps beat 10k", "fig8_30k", "fig8_10k"),
-    ("7+", "HGG with half of the episodes on real goals beats plain HGG", "fig7_hgg_dynamic_real50", "fig7_hgg_dynamic"),
     ("headline", "QT-Opt full method beats TQC + HER (PickAndPlace)", "pickplace_full_her", "pickplace_tqc_her"),
     ("headline", "QT-Opt full method beats TQC + HER (Push)", "push_full_her", "push_tqc_her"),
     ("headline", "the dynamic buffer beats a normal buffer at 150k", "pickplace_full_her", "pickplace_normal_her"),

@@ -246,15 +246,6 @@ def test_wrapper_sets_panda_goal_at_reset(vec_env_cls):
         obs = env.reset()
         assert env.env_method("hgg_queue_size", indices=[0]) == [0] and env.get_attr("n_hgg_resets") == [1, 1]
         assert not np.allclose(obs["desired_goal"][0], real_initial[-1])
-        # A NaN row keeps the real goal of the reset that pops it; the next row is used by the next reset.
-        env.env_method("set_hgg_goals", np.stack([np.full(3, np.nan), goals[0]]), indices=[0])
-        obs = env.reset()
-        real_goal = env.env_method("get_recent_tasks", indices=[0])[0][1][-1]
-        np.testing.assert_allclose(obs["desired_goal"][0], real_goal, atol=1e-6)
-        assert env.env_method("hgg_queue_size", indices=[0]) == [1] and env.get_attr("n_hgg_resets") == [1, 1]
-        obs = env.reset()
-        np.testing.assert_allclose(obs["desired_goal"][0], goals[0], atol=1e-6)
-        assert env.get_attr("n_hgg_resets") == [2, 1]
     finally:
         env.close()
 
@@ -407,8 +398,6 @@ def test_save_load_round_trip(tmp_path):
         ({"hgg": True, "hgg_c": 0.0}, "hgg_c"),
         ({"hgg": True, "hgg_L": -1.0}, "hgg_L"),
         ({"hgg": True, "hgg_n_tasks": 20, "hgg_pool_size": 10}, "hgg_n_tasks"),
-        ({"hgg": True, "hgg_real_goal_share": 1.0}, "hgg_real_goal_share"),
-        ({"hgg": True, "hgg_real_goal_share": -0.1}, "hgg_real_goal_share"),
         ({"energy_sampling_prob": 1.5}, "energy_sampling_prob"),
         ({"energy_sampling_prob": -0.1}, "energy_sampling_prob"),
         ({"offline_sample_ratio": 1.2}, "offline_sample_ratio"),
@@ -502,36 +491,6 @@ def test_hgg_goals_reach_the_environments():
     # All candidates of an update are valued in a single predict_value call.
     assert len(fake.policy.batch_sizes) == buffer.n_hgg_updates
     assert sum(wrapper.n_hgg_resets for wrapper in env.envs) >= 1
-
-
-@pytest.mark.parametrize("share", [0.0, 0.5])
-def test_hgg_real_goal_share_queues_real_goal_markers(share, monkeypatch):
-    env = make_vec_env(PANDA_REACH, n_envs=2, wrapper_class=HGGGoalWrapper)
-    model = sac(env, HerHggReplayBuffer, hgg=True, hgg_pool_size=20, hgg_n_tasks=20, hgg_real_goal_share=share)
-    buffer = model.replay_buffer
-    buffer.attach_model(FakeModel())
-    model.learn(1100)
-    queued = {}
-    env_method = env.env_method
-
-    def record_goals(name, *args, indices=None):
-        if name != "set_hgg_goals":
-            return env_method(name, *args, indices=indices)
-        queued[indices[0]] = args[0]
-
-    monkeypatch.setattr(env, "env_method", record_goals)
-    np.random.seed(0)
-    assert buffer.update_hgg_goals()
-    rows = np.concatenate([queued[0], queued[1]])
-    chosen = np.concatenate([buffer.last_hgg_goals[0::2], buffer.last_hgg_goals[1::2]])
-    real = np.isnan(rows).all(axis=1)
-    assert len(rows) == 20 and not np.isnan(chosen).any()
-    # The other rows are the HGG goals of the update, in queue order.
-    np.testing.assert_array_equal(rows[~real], chosen[~real])
-    if share == 0.0:
-        assert not real.any()
-    else:
-        assert 4 <= real.sum() <= 16
 
 
 def test_samples_carry_the_next_stored_action():

@@ -74,11 +74,6 @@ class HerHggReplayBuffer(HerReplayBuffer):
         so that each update provides one goal per coming episode.
     :param hgg_value_batch_size: Largest batch given to ``predict_value`` at once; ``None`` evaluates all
         ``(trajectory, step)`` candidates in one call.
-    :param hgg_real_goal_share: Share of the episodes of each HGG update, drawn at random, that keep their
-        real goal (in ``[0, 1)``; ``0`` is the original HGG). Intermediate goals are achieved goals of the
-        pool, so on PickAndPlace they can settle on the table once the pool's online episodes stop lifting
-        the object, and HGG then never asks for a goal in the air again; real goals keep those in the
-        exploration data (``benchmarks/hgg_goals.py`` measures the goal heights of a run).
     """
 
     def __init__(
@@ -101,11 +96,10 @@ class HerHggReplayBuffer(HerReplayBuffer):
         hgg_n_tasks: int = 50,
         hgg_update_interval: int | None = None,
         hgg_value_batch_size: int | None = 4096,
-        hgg_real_goal_share: float = 0.0,
     ):
         self.hgg = hgg
         problems = _space_problems(observation_space) + self._hgg_problems(
-            hgg_c, hgg_L, hgg_pool_size, hgg_n_tasks, hgg_update_interval, hgg_value_batch_size, hgg_real_goal_share
+            hgg_c, hgg_L, hgg_pool_size, hgg_n_tasks, hgg_update_interval, hgg_value_batch_size
         )
         if env is not None:
             problems += self._env_problems(env)
@@ -133,7 +127,6 @@ class HerHggReplayBuffer(HerReplayBuffer):
         self.hgg_n_tasks = hgg_n_tasks
         self.hgg_update_interval = hgg_update_interval or hgg_n_tasks
         self.hgg_value_batch_size = hgg_value_batch_size
-        self.hgg_real_goal_share = hgg_real_goal_share
         self.hgg_pool = AchievedTrajectoryPool(hgg_pool_size, observation_space) if hgg else None
         self.n_hgg_updates = 0
         self.last_hgg_goals: np.ndarray | None = None
@@ -154,7 +147,6 @@ class HerHggReplayBuffer(HerReplayBuffer):
         n_tasks: int,
         update_interval: int | None,
         value_batch_size: int | None,
-        real_goal_share: float,
     ) -> list[str]:
         problems = []
         if c <= 0:
@@ -171,8 +163,6 @@ class HerHggReplayBuffer(HerReplayBuffer):
             problems.append(f"hgg_update_interval must be >= 1, got {update_interval}")
         if value_batch_size is not None and value_batch_size < 1:
             problems.append(f"hgg_value_batch_size must be >= 1, got {value_batch_size}")
-        if not 0.0 <= real_goal_share < 1.0:
-            problems.append(f"hgg_real_goal_share must be in [0, 1), got {real_goal_share}")
         return problems
 
     def _env_problems(self, env: VecEnv) -> list[str]:
@@ -206,8 +196,6 @@ class HerHggReplayBuffer(HerReplayBuffer):
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        # Buffers saved before hgg_real_goal_share existed ran the original HGG.
-        state.setdefault("hgg_real_goal_share", 0.0)
         super().__setstate__(state)
         self._model = None
 
@@ -428,11 +416,8 @@ class HerHggReplayBuffer(HerReplayBuffer):
             c=self.hgg_c,
             lipschitz=self.hgg_L,
         )
-        queued = goals.copy()
-        # A NaN row tells HGGGoalWrapper to keep that episode's real goal.
-        queued[np.random.random(len(goals)) < self.hgg_real_goal_share] = np.nan
         for env_idx in range(self.n_envs):
-            self.env.env_method("set_hgg_goals", queued[env_idx :: self.n_envs], indices=[env_idx])
+            self.env.env_method("set_hgg_goals", goals[env_idx :: self.n_envs], indices=[env_idx])
         self.last_hgg_goals = goals
         self.n_hgg_updates += 1
         self._episodes_since_hgg = 0

@@ -54,8 +54,7 @@ class HGGGoalWrapper(gym.Wrapper):
         """
         Replace the queue of goals used by the next resets.
 
-        :param goals: Goals, shape ``(n, goal_dim)`` (``n`` may be 0 to clear the queue). A row of NaN keeps
-            the real goal of the reset that pops it.
+        :param goals: Goals, shape ``(n, goal_dim)`` (``n`` may be 0 to clear the queue).
         """
         goals = np.asarray(goals, dtype=np.float64)
         self._goal_queue = deque(goal.copy() for goal in goals.reshape(len(goals), -1)) if goals.size else deque()
@@ -86,8 +85,6 @@ class HGGGoalWrapper(gym.Wrapper):
         info = {**info, "hgg_goal": False}
         while self._goal_queue:
             goal = self._goal_queue.popleft()
-            if np.isnan(goal).any():
-                break
             if self._is_success(obs["achieved_goal"], goal):
                 continue
             obs = self._set_goal(obs, goal)
