@@ -22,7 +22,12 @@ from scipy import stats
 
 RESULTS = Path(__file__).parent / "results"
 GROUPS = {
-    "headline_pickplace": ["pickplace_full_her", "pickplace_full_hgg", "pickplace_normal_her", "pickplace_tqc_her"],
+    "headline_pickplace": [
+        "pickplace_full_her",
+        "pickplace_full_hgg_v0_unscaled_value",
+        "pickplace_normal_her",
+        "pickplace_tqc_her",
+    ],
     "headline_push": ["push_full_her", "push_tqc_her"],
     # First attempts: minimum over all four target heads (+ conservative penalty 0.1), tau 0.005 or 0.05.
     "pickplace_target_fix": [
@@ -34,6 +39,13 @@ GROUPS = {
     "fig6": ["fig6_paper_mix", "fig6_pd_episode", "fig6_random"],
     "fig7": ["fig7_her_dynamic", "fig7_hgg_dynamic", "fig7_her_normal", "fig7_hgg_normal"],
     "fig8": ["fig8_30k", "fig8_10k"],
+    # HGG before and after its value term was put in distance units (hgg_value_in_distance_units).
+    "hgg_value_scale": [
+        "fig7_hgg_dynamic",
+        "fig7_hgg_dynamic_v0_unscaled_value",
+        "fig7_hgg_normal_v0_unscaled_value",
+        "fig7_her_dynamic",
+    ],
 }
 
 
@@ -47,6 +59,12 @@ CLAIMS = [
     ("7", "HGG beats HER (dynamic buffer)", "fig7_hgg_dynamic", "fig7_her_dynamic"),
     ("7", "HGG beats HER (normal buffer)", "fig7_hgg_normal", "fig7_her_normal"),
     ("8", "30k offline steps beat 10k", "fig8_30k", "fig8_10k"),
+    (
+        "7",
+        "HGG with values in distance units beats the unscaled HGG",
+        "fig7_hgg_dynamic",
+        "fig7_hgg_dynamic_v0_unscaled_value",
+    ),
     ("headline", "QT-Opt full method beats TQC + HER (PickAndPlace)", "pickplace_full_her", "pickplace_tqc_her"),
     ("headline", "QT-Opt full method beats TQC + HER (Push)", "push_full_her", "push_tqc_her"),
     ("headline", "the dynamic buffer beats a normal buffer at 150k", "pickplace_full_her", "pickplace_normal_her"),

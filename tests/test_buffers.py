@@ -19,7 +19,9 @@ from sb3_qtopt.buffers import (
     EnergyDynamicBuffer,
     HerHggReplayBuffer,
     HGGGoalWrapper,
+    goal_space_diameter,
     hgg_cost_matrix,
+    hgg_value_in_distance_units,
     match_trajectories,
     select_hgg_goals,
     trajectory_energy,
@@ -209,6 +211,51 @@ def test_select_hgg_goals_returns_matched_achieved_goals():
     np.testing.assert_array_equal(trajs, [1, 0])
     np.testing.assert_array_equal(steps, [2, 2])
     np.testing.assert_array_equal(goals, [[0, 1, 0], [1, 0, 0]])
+
+
+def test_value_scaling_lets_hgg_goals_leave_the_table():
+    # One PickAndPlace-like trajectory: the object rests at z = 0.02 (t = 1), then is lifted towards the goal.
+    start = np.array([0.0, 0.0, 0.02])
+    pool = np.array([[start, start, [0.05, 0.0, 0.10], [0.1, 0.0, 0.2]]])
+    candidates = np.array([[False, True, True, True]])
+    # A critic's view: the resting position is already achieved (V = 0), the lifted ones are hard (V = -10).
+    values = np.array([[0.0, 0.0, -10.0, -10.0]])
+    target = np.array([[0.1, 0.0, 0.22]])
+    diameter = goal_space_diameter(start[None], target)
+    assert diameter == pytest.approx(np.hypot(0.1, 0.2))
+    scaled = hgg_value_in_distance_units(values, gamma=0.95, diameter=diameter)
+    np.testing.assert_allclose(scaled, values * 0.05 * diameter)
+
+    def chosen_step(pool_values):
+        return select_hgg_goals(pool[:, 0], pool, pool_values, candidates, start[None], target, 3.0, 5.0)[2][0]
+
+    # Raw values: 10 / L = 2 outweighs the 0.22 m the resting position is short of the goal.
+    assert chosen_step(values) == 1
+    # In distance units the near-goal point wins: 0.02 + 10 * 0.05 * D / L = 0.04 < 0.22.
+    assert chosen_step(scaled) == 3
+
+
+def test_hgg_update_scales_values_by_the_recent_tasks(monkeypatch):
+    import sb3_qtopt.buffers.her_hgg_buffer as her_hgg_buffer
+
+    env = make_vec_env(PANDA_REACH, n_envs=1, wrapper_class=HGGGoalWrapper)
+    model = sac(env, HerHggReplayBuffer, hgg=True, hgg_pool_size=8, hgg_n_tasks=4)
+    buffer = model.replay_buffer
+    buffer.attach_model(FakeModel())
+    model.learn(600)
+    captured = {}
+
+    def capture(*args, **kwargs):
+        captured["args"] = args
+        return select_hgg_goals(*args, **kwargs)
+
+    monkeypatch.setattr(her_hgg_buffer, "select_hgg_goals", capture)
+    assert buffer.update_hgg_goals()
+    pool_initial, pool_achieved, pool_values, candidates = captured["args"][:4]
+    # FakePolicy: V(s0, g) = -||g - ag(s0)||, here with the initial achieved goal of each pool trajectory.
+    raw = -np.linalg.norm(pool_achieved - pool_initial[:, None, :], axis=-1)
+    diameter = goal_space_diameter(*env.env_method("get_recent_tasks")[0])
+    np.testing.assert_allclose(pool_values[candidates], (raw * 0.05 * diameter)[candidates], rtol=1e-5, atol=1e-7)
 
 
 # --------------------------------------------------------------------------- goal wrapper

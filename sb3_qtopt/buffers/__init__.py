@@ -3,7 +3,14 @@
 from sb3_qtopt.buffers.energy import energy_priorities, trajectory_energy
 from sb3_qtopt.buffers.energy_dynamic_buffer import EnergyDynamicBuffer
 from sb3_qtopt.buffers.her_hgg_buffer import HerHggReplayBuffer
-from sb3_qtopt.buffers.hgg import AchievedTrajectoryPool, hgg_cost_matrix, match_trajectories, select_hgg_goals
+from sb3_qtopt.buffers.hgg import (
+    AchievedTrajectoryPool,
+    goal_space_diameter,
+    hgg_cost_matrix,
+    hgg_value_in_distance_units,
+    match_trajectories,
+    select_hgg_goals,
+)
 from sb3_qtopt.buffers.wrappers import HGGGoalWrapper
 
 __all__ = [
@@ -12,7 +19,9 @@ __all__ = [
     "HGGGoalWrapper",
     "HerHggReplayBuffer",
     "energy_priorities",
+    "goal_space_diameter",
     "hgg_cost_matrix",
+    "hgg_value_in_distance_units",
     "match_trajectories",
     "select_hgg_goals",
     "trajectory_energy",

@@ -9,7 +9,12 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
-from sb3_qtopt.buffers.hgg import AchievedTrajectoryPool, select_hgg_goals
+from sb3_qtopt.buffers.hgg import (
+    AchievedTrajectoryPool,
+    goal_space_diameter,
+    hgg_value_in_distance_units,
+    select_hgg_goals,
+)
 from sb3_qtopt.buffers.wrappers import HGGGoalWrapper
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
@@ -47,7 +52,8 @@ class HerHggReplayBuffer(HerReplayBuffer):
     Before the first online rollout and then every ``hgg_update_interval`` finished online episodes, it
     draws ``hgg_n_tasks`` target tasks (initial achieved goal, real goal) from the recent real resets of
     the training environments, matches pool trajectories to them by minimum-cost bipartite matching
-    (:func:`sb3_qtopt.buffers.hgg.hgg_cost_matrix`) and queues the chosen intermediate goals in the
+    (:func:`sb3_qtopt.buffers.hgg.hgg_cost_matrix`, values in distance units:
+    :func:`sb3_qtopt.buffers.hgg.hgg_value_in_distance_units`) and queues the chosen intermediate goals in the
     environments, which must be wrapped with :class:`sb3_qtopt.buffers.HGGGoalWrapper` (wrap only the
     training environment, never the evaluation one). The value ``V(s0', ag'_t)`` comes from the attached
     model's ``policy.predict_value`` (``QTOpt`` attaches itself); with algorithms that never call
@@ -404,7 +410,9 @@ class HerHggReplayBuffer(HerReplayBuffer):
         query = {key: obs[traj] for key, obs in pool.initial_obs.items()}
         query["desired_goal"] = achieved[traj, step].reshape(query["desired_goal"].shape)
         values = np.zeros(candidates.shape)
-        values[traj, step] = self._predict_values(query)
+        values[traj, step] = hgg_value_in_distance_units(
+            self._predict_values(query), self._model.gamma, goal_space_diameter(task_initial, task_goals)
+        )
 
         goals, _, _ = select_hgg_goals(
             achieved[:, 0],

@@ -57,6 +57,37 @@ class AchievedTrajectoryPool:
         return (steps[None, :] >= 1) & (steps[None, :] < self.lengths[: self.size, None])
 
 
+def goal_space_diameter(initial_goals: np.ndarray, goals: np.ndarray) -> float:
+    """
+    Largest distance between the initial achieved goal and the goal of the given tasks.
+
+    :param initial_goals: ``phi(s0)`` of the tasks, ``(K, goal_dim)``.
+    :param goals: Their goals, ``(K, goal_dim)``.
+    :return: The diameter estimate ``D`` (``> 0``; a tiny floor keeps the value term defined).
+    """
+    distances = np.linalg.norm(np.asarray(goals, dtype=np.float64) - np.asarray(initial_goals, dtype=np.float64), axis=-1)
+    return max(float(distances.max(initial=0.0)), 1e-6)
+
+
+def hgg_value_in_distance_units(values: np.ndarray, gamma: float, diameter: float) -> np.ndarray:
+    """
+    Rescale values ``V`` of a ``{-1, 0}`` reward to distance units for the matching cost: ``V (1 - gamma) D``.
+
+    ``V`` lies in ``[-1 / (1 - gamma), 0]``, while goal distances are at most the diameter ``D`` of the goal
+    space. Used raw, ``V / L`` (up to 4 for ``gamma = 0.95`` and ``L = 5``) outweighs every goal distance
+    (0.1-0.3 m on the Panda tasks), and the matching picks the goals of highest value: positions the
+    object already had. On PickAndPlace that put every intermediate goal on the table, so training never
+    asked for a goal in the air (``benchmarks/hgg_goals.py``). Ren et al.'s code applies the same scaling,
+    so ``L`` keeps its meaning of a Lipschitz constant in goal-distance units per unit of normalised value.
+
+    :param values: Values ``V(s0, g)``.
+    :param gamma: Discount factor of the values.
+    :param diameter: Goal-space diameter ``D`` (:func:`goal_space_diameter`).
+    :return: ``V (1 - gamma) D``, in ``[-D, 0]`` for values in range.
+    """
+    return np.asarray(values, dtype=np.float64) * (1.0 - gamma) * diameter
+
+
 def hgg_cost_matrix(
     pool_initial: np.ndarray,
     pool_achieved: np.ndarray,
@@ -74,7 +105,8 @@ def hgg_cost_matrix(
 
     :param pool_initial: ``phi(s0')`` of the pool trajectories, ``(P, goal_dim)``.
     :param pool_achieved: Achieved goals of the pool trajectories, ``(P, T, goal_dim)``.
-    :param pool_values: ``V(s0'_p, ag'_{p,t})``, ``(P, T)`` (ignored where ``candidates`` is false).
+    :param pool_values: ``V(s0'_p, ag'_{p,t})`` in distance units (:func:`hgg_value_in_distance_units`),
+        ``(P, T)`` (ignored where ``candidates`` is false).
     :param candidates: Which ``(p, t)`` may be chosen, ``(P, T)``; each trajectory needs at least one.
     :param task_initial: ``phi(s0)`` of the target tasks, ``(K, goal_dim)``.
     :param task_goals: Real goals of the target tasks, ``(K, goal_dim)``.
