@@ -31,10 +31,10 @@ from sb3_qtopt.distributed.ray_session import connect
 RESULTS = Path(__file__).parent / "results"
 
 
-def make_model(env_id: str, learning_starts: int, buffer_size: int, seed: int) -> QTOpt:
+def make_model(env_id: str, learning_starts: int, buffer_size: int, seed: int, **overrides: Any) -> QTOpt:
     from configs import QTOPT_KWARGS  # the headline settings (nets, batch, targets, CEM)
 
-    kwargs = {**QTOPT_KWARGS, "learning_starts": learning_starts}
+    kwargs = {**QTOPT_KWARGS, "learning_starts": learning_starts, **overrides}
     return QTOpt(
         "MultiInputPolicy",
         env_id,
@@ -73,14 +73,16 @@ def role_costs(model: QTOpt, n: int = 200) -> dict[str, float]:
 
 def synchronous(args: argparse.Namespace) -> tuple[dict[str, float], QTOpt]:
     model = make_model(args.env, args.learning_starts, args.steps + 1000, args.seed)
-    start = time.perf_counter()
+    process = psutil.Process()
+    cpu_start, start = process.cpu_times(), time.perf_counter()
     model.learn(args.steps)
-    wall = time.perf_counter() - start
+    wall, cpu_end = time.perf_counter() - start, process.cpu_times()
     return {
         "load_average_after": os.getloadavg()[0],
         "env_steps": model.num_timesteps,
         "gradient_steps": model._n_updates,
         "wall_s": wall,
+        "cpu_s": cpu_end.user + cpu_end.system - cpu_start.user - cpu_start.system,
         "env_steps_per_s": model.num_timesteps / wall,
         "gradient_steps_per_s": model._n_updates / wall,
     }, model
@@ -122,15 +124,24 @@ class CpuAccount(BaseCallback):
         self.cpu_s["everything_else"] = machine - sum(self.cpu_s.values())
 
 
-def asynchronous(args: argparse.Namespace, label_while_waiting: bool) -> dict[str, Any]:
+def asynchronous(
+    args: argparse.Namespace,
+    label_while_waiting: bool,
+    n_collectors: int = 1,
+    n_updaters: int = 1,
+    num_cpus: int = 2,
+    device: str = "cpu",
+) -> dict[str, Any]:
     import ray
 
     start = time.perf_counter()
     # Started as distributed.learn starts its embedded Ray (workers at the learner's priority), but timed apart.
-    connect(None, 2, 2, {"log_to_driver": False})
+    connect(None, n_collectors + n_updaters, num_cpus, {"log_to_driver": False})
     ray_start = time.perf_counter() - start
-    model = make_model(args.env, args.learning_starts, args.steps + 1000, args.seed)
-    run = distributed.DistributedRun(model, n_collectors=1, n_bellman_updaters=1, label_while_waiting=label_while_waiting)
+    model = make_model(args.env, args.learning_starts, args.steps + 1000, args.seed, device=device)
+    run = distributed.DistributedRun(
+        model, n_collectors=n_collectors, n_bellman_updaters=n_updaters, label_while_waiting=label_while_waiting
+    )
     account = CpuAccount()
     start = time.perf_counter()
     run.learn(args.steps, callback=account)
@@ -155,6 +166,9 @@ def asynchronous(args: argparse.Namespace, label_while_waiting: bool) -> dict[st
         "learner_wait_targets_s": summary["learner_wait_targets_s"],
         "local_targets": summary["local_targets"],
         "label_while_waiting": label_while_waiting,
+        "n_collectors": n_collectors,
+        "n_bellman_updaters": n_updaters,
+        "device": device,
         # From the first chunk to the last gradient step; the machine's other jobs are in everything_else too.
         "cpu_s": account.cpu_s,
         "system_cpu_s": account.system_s,
