@@ -178,6 +178,15 @@ EXPERIMENTS: dict[str, Experiment] = {
         dict(policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", normalize_observations=True)),
         "v3 + running mean/std normalisation of observations and goals (clip 5, as the HER reference)",
     ),
+    # Twice the gradient steps per env step; through distributed.learn (1 collector + 1 updater) its wall time on
+    # 2 cores is about a synchronous v3 run's on one (docs/distributed.md, run 8: 2.1x the env steps/s).
+    "pickplace_v6_utd2_distributed": relabelled(
+        PICK,
+        BUDGET,
+        {**V3_MODEL_KWARGS, "gradient_steps": 2},
+        "v3 with 2 gradient steps per env step, through distributed.learn (1 collector + 1 updater)",
+        distributed=dict(n_collectors=1, n_bellman_updaters=1),
+    ),
     "push_v3_relabel_mean_heads": relabelled(PUSH, BUDGET, V3_MODEL_KWARGS, "Push with the v3 recipe"),
     # Issue 12's headline: the v3 recipe through distributed.learn, against its synchronous runs above.
     "pickplace_v3_distributed": relabelled(

@@ -24,6 +24,7 @@ RESULTS = Path(__file__).parent / "results"
 GROUPS = {
     "headline_pickplace": [
         "pickplace_full_her",
+        "pickplace_full_hgg",
         "pickplace_full_hgg_v0_unscaled_value",
         "pickplace_normal_her",
         "pickplace_v3_relabel_mean_heads",
@@ -49,6 +50,7 @@ GROUPS = {
         "pickplace_v3_relabel_mean_heads",
         "pickplace_v4_lr_decay",
         "pickplace_v5_obs_norm",
+        "pickplace_v6_utd2_distributed",
     ],
     "push_candidates": ["push_full_her", "push_v3_relabel_mean_heads", "push_tqc_her"],
     "pickplace_300k": ["pickplace_v3_300k", "pickplace_normal_her"],
@@ -84,6 +86,7 @@ CLAIMS = [
     ("headline", "QT-Opt full method beats TQC + HER (PickAndPlace)", "pickplace_full_her", "pickplace_tqc_her"),
     ("headline", "QT-Opt full method beats TQC + HER (Push)", "push_full_her", "push_tqc_her"),
     ("headline", "the dynamic buffer beats a normal buffer at 150k", "pickplace_full_her", "pickplace_normal_her"),
+    ("headline", "HGG beats HER at 150k (dynamic buffer, full method)", "pickplace_full_hgg", "pickplace_full_her"),
 ]
 # Issue 13's levers, as (lever, candidate configuration, the configuration it changes): README's ablation table.
 ABLATIONS = [
@@ -92,6 +95,7 @@ ABLATIONS = [
     ("relabel_dones + act on the mean of the Q-heads", "pickplace_v3_relabel_mean_heads", "pickplace_normal_her"),
     ("v3 + learning rate 1e-3 -> 1e-4 linearly", "pickplace_v4_lr_decay", "pickplace_v3_relabel_mean_heads"),
     ("v3 + observation/goal normalisation", "pickplace_v5_obs_norm", "pickplace_v3_relabel_mean_heads"),
+    ("v3 + 2 gradient steps per env step (distributed)", "pickplace_v6_utd2_distributed", "pickplace_v3_relabel_mean_heads"),
     ("Push: v3 recipe against the paper's recipe", "push_v3_relabel_mean_heads", "push_full_her"),
 ]
 # Success rate the brief asks the headline runs to reach.
