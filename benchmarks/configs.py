@@ -187,6 +187,16 @@ EXPERIMENTS: dict[str, Experiment] = {
         "v3 with 2 gradient steps per env step, through distributed.learn (1 collector + 1 updater)",
         distributed=dict(n_collectors=1, n_bellman_updaters=1),
     ),
+    # RLPD's symmetric sampling (Ball et al., 2023): half of every batch from the offline data, all run long (the
+    # normal buffer's share falls from 100% to 20% as online data comes in). No energy prioritisation, no retirement.
+    "pickplace_v7_symmetric": Experiment(
+        PICK,
+        BUDGET,
+        buffer="dynamic",
+        buffer_kwargs=dict(dynamic=False, energy_sampling_prob=0.0, offline_sample_ratio=0.5, relabel_dones=True),
+        model_kwargs=V3_MODEL_KWARGS,
+        description="v3 with half of every batch from the offline data all run (RLPD's symmetric sampling)",
+    ),
     "push_v3_relabel_mean_heads": relabelled(PUSH, BUDGET, V3_MODEL_KWARGS, "Push with the v3 recipe"),
     # Issue 12's headline: the v3 recipe through distributed.learn, against its synchronous runs above.
     "pickplace_v3_distributed": relabelled(
