@@ -13,7 +13,7 @@
 # unseeded reset, so without it two runs with the same --seed differ from their second episode on.
 
 # The paper's exact method (dynamic buffer + EBP) for PickAndPlace and Push: hyperparams/qtopt_paper.yml, used
-# with -conf (the PickAndPlace entry here is our best measured recipe instead).
+# with -conf (the PickAndPlace and Push entries here are our best measured recipe instead).
 
 # Any other environment (Box observations; goal-conditioned Dict envs need their own entry,
 # see PandaReach-v3, or -params policy:"'MultiInputPolicy'").
@@ -57,10 +57,9 @@ PandaReach-v3:
 # goals and queues them in the training envs' HGGGoalWrapper (it needs both the wrapper and a
 # HerHggReplayBuffer); evaluation episodes keep their real goals (only the callback fills the queue, and
 # only the training envs').
-PandaPush-v3: &her-defaults
-  # success: not measured at full length. The paper's PD-data method (hyperparams/qtopt_paper.yml,
-  # benchmarks/configs.py "push_full_her") reached 0.82 / 0.88 / 0.84 at 150k env steps (seeds 0 / 1 / 2).
-  n_timesteps: !!float 1e6
+PandaSlide-v3: &her-defaults
+  # success: not measured (needs millions of steps; no PD expert for Slide)
+  n_timesteps: !!float 3e6
   policy: 'MultiInputPolicy'
   buffer_size: 1000000
   batch_size: 512
@@ -93,10 +92,37 @@ PandaPush-v3: &her-defaults
         c: 3.0
         lipschitz: 5.0
 
-PandaSlide-v3:
+# The same recipe as PandaPickAndPlace-v3 below (issue 13's v3: PD data in a normal buffer, relabel_dones, acting
+# on the mean of the Q-heads, offline pre-training, bounded fast targets). Same settings as benchmarks/configs.py
+# "push_v3_relabel_mean_heads" (tests/test_zoo.py checks that they agree); n_timesteps counts online steps only.
+# success: 0.86 / 0.94 / 0.92 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.91 +- 0.10, 95% CI;
+#   mean of the last three evaluations 0.77 / 0.85 / 0.88); seed 2 took 5320 s on one core of a 2-core CPU
+#   (2026-12-18, resumed across two sessions), seeds 0 / 1 7911 / 7249 s on a 3-4x slower machine:
+#   python benchmarks/run.py --configs push_v3_relabel_mean_heads --seeds 0 1 2 --jobs 2
+# Against: the paper's method (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84 (+0.06, Welch p 0.12).
+PandaPush-v3:
   <<: *her-defaults
-  # success: not measured (needs millions of steps; no PD expert for Slide)
-  n_timesteps: !!float 3e6
+  n_timesteps: !!float 1.2e5
+  buffer_size: 200000
+  batch_size: 256
+  tau: 0.05
+  lagged_target_interval: 200
+  target_bounds: [-20.0, 0.0]
+  target_cem_samples: 16
+  target_cem_iterations: 1
+  env_wrapper: sb3_qtopt.SeededResetWrapper
+  replay_buffer_class: HerHggReplayBuffer
+  replay_buffer_kwargs: "dict(
+    goal_selection_strategy='future',
+    n_sampled_goal=4,
+    relabel_dones=True,
+  )"
+  policy_kwargs: "dict(net_arch=[256, 256], action_heads='mean')"
+  callback:
+    - sb3_qtopt.PDExpertCallback:
+        n_offline_steps: 30000
+    - sb3_qtopt.OfflinePretrainCallback:
+        gradient_steps: 5000
 
 # Our best measured recipe (issue 13): PD-expert offline data (30k steps, the paper's mixture) kept in a normal
 # buffer (HerHggReplayBuffer, offline and online data sampled uniformly, HER), HER-relabelled successes made

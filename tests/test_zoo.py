@@ -598,7 +598,7 @@ def test_trial_id_puts_hgg_values_into_callback(tmp_path):
     study.add_trial(optuna.trial.create_trial(params=params, distributions=distributions, value=0.0))
     trial_args = dict(storage=storage, study_name=study_name, trial_id=0)
 
-    hyperparams, saved = make_manager(tmp_path, "PandaPush-v3", **trial_args).read_hyperparameters()
+    hyperparams, saved = make_manager(tmp_path, "PandaSlide-v3", **trial_args).read_hyperparameters()
     assert hyperparams["callback"] == saved["callback"] == [{"sb3_qtopt.HGGCallback": {"c": 2.0, "lipschitz": 4.0}}]
     buffer_kwargs = eval(hyperparams["replay_buffer_kwargs"], eval_namespace())
     assert buffer_kwargs == {"goal_selection_strategy": "future", "n_sampled_goal": 2}
@@ -682,6 +682,7 @@ def test_yml_entry_builds(file, env_id):
     ("file", "env_id", "config"),
     [
         ("qtopt.yml", "PandaPickAndPlace-v3", "pickplace_v3_relabel_mean_heads"),
+        ("qtopt.yml", "PandaPush-v3", "push_v3_relabel_mean_heads"),
         ("qtopt_paper.yml", "PandaPickAndPlace-v3", "pickplace_full_her"),
         ("qtopt_paper.yml", "PandaPush-v3", "push_full_her"),
     ],
@@ -726,12 +727,13 @@ def test_yml_entry_is_the_measured_benchmark_configuration(file, env_id, config)
 def test_yml_callbacks_per_entry():
     entries = yml_entries()
     hgg = {"sb3_qtopt.HGGCallback": {"c": 3.0, "lipschitz": 5.0}}
-    # The object tasks inherit HGG from PandaPush-v3's anchor, except those that set their own list.
-    assert entries["PandaPush-v3"]["callback"] == entries["PandaSlide-v3"]["callback"] == [hgg]
-    assert _class_names(entries["PandaPickAndPlace-v3"]["callback"]) == [
-        "sb3_qtopt.PDExpertCallback",
-        "sb3_qtopt.OfflinePretrainCallback",
-    ]
+    # Slide holds the online HGG defaults the other object tasks inherit, unless they set their own list.
+    assert entries["PandaSlide-v3"]["callback"] == [hgg]
+    for env_id in ("PandaPush-v3", "PandaPickAndPlace-v3"):
+        assert _class_names(entries[env_id]["callback"]) == [
+            "sb3_qtopt.PDExpertCallback",
+            "sb3_qtopt.OfflinePretrainCallback",
+        ]
     assert entries["PandaStack-v3"]["callback"] == []
     assert "callback" not in entries["PandaReach-v3"]
     # No replay buffer takes HGG's old arguments any more.
