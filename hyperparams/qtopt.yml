@@ -130,12 +130,12 @@ PandaPush-v3:
 # pre-training (5k gradient steps) and bounded fast targets (tau 0.05, a lagged copy every 200 steps, targets
 # clipped to [-1/(1-gamma), 0]). Same settings as benchmarks/configs.py "pickplace_v3_relabel_mean_heads"
 # (tests/test_zoo.py checks that they agree); n_timesteps counts online steps only (30k offline + 120k online).
-# success: 0.90 / 0.92 / 0.80 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.87 +- 0.16, 95% CI;
-#   mean of the last three evaluations 0.79 / 0.91 / 0.79), 3191 / 2052 s per run on one core of a 2-core CPU
-#   (2026-12-14; seed 2 on a 3-4x slower machine, 8025 s, 2026-12-17):
-#   python benchmarks/run.py --configs pickplace_v3_relabel_mean_heads --seeds 0 1 --jobs 2
+# success: 0.90 / 0.92 / 0.80 / 0.90 at 150k env steps (seeds 0 / 1 / 2 / 3, 50 test episodes; mean 0.88 +- 0.09,
+#   95% CI; mean of the last three evaluations 0.79 / 0.91 / 0.79 / 0.80), 3191 / 2052 s per run on one core of a
+#   2-core CPU (2026-12-14; seed 2 on a 3-4x slower machine, 8025 s, 2026-12-17; seed 3 4083 s, 2026-12-18):
+#   python benchmarks/run.py --configs pickplace_v3_relabel_mean_heads --seeds 0 1 3 --jobs 2
 #   python benchmarks/run.py --configs pickplace_v3_300k --seeds 2   (its first 150k are the third seed)
-# Against: the normal buffer without the two changes 0.86 / 0.86 / 0.80 (+0.03, Welch p 0.49: the best mean
+# Against: the normal buffer without the two changes 0.86 / 0.86 / 0.80 (+0.04, Welch p 0.29: the best mean
 #   measured, not a significant gain), the paper's method (hyperparams/qtopt_paper.yml: dynamic buffer + EBP)
 #   0.76 / 0.88 / 0.82. README "Towards near-perfect success" has the rest.
 PandaPickAndPlace-v3:
