@@ -142,25 +142,46 @@ def _minor_page_faults(pid: int) -> int:
         return int(stat.read().rsplit(")", 1)[1].split()[7])  # field 10, counted after the command name
 
 
-@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="reads page faults from /proc (Linux)")
-def test_updater_keeps_its_heap_between_batches():
-    # With glibc's default thresholds a Ray actor gave the heap back after every batch of 256 x 16 candidates and
-    # faulted it in again: ~2,000 page faults per batch. The actors fix the thresholds (keep_freed_heap).
-    model = reach_model(policy_kwargs=dict(net_arch=[256, 256]), batch_size=256, learning_starts=200)
-    _fill_buffer(model, 120)
-    updater = ray.remote(BellmanUpdater).remote(PolicySpec.of(model.policy), AlgorithmView.settings_of(model))
+def _default_heap_updater() -> type:
+    """:return: A Bellman updater that leaves glibc's adaptive heap thresholds alone (defined here so Ray pickles it
+    by value: the workers cannot import the test module)."""
+
+    class DefaultHeapUpdater(BellmanUpdater):
+        def __init__(self, *args, **kwargs):
+            import sb3_qtopt.distributed.actors as actors
+
+            actors.keep_freed_heap = lambda: False  # only in this actor's own process
+            super().__init__(*args, **kwargs)
+
+    return DefaultHeapUpdater
+
+
+def _faults_per_batch(updater_class, model, batches, snapshot, n_batches=20) -> float:
+    updater = ray.remote(updater_class).remote(PolicySpec.of(model.policy), AlgorithmView.settings_of(model))
     pid = ray.get(updater.pid.remote())
-    snapshot = ray.put(target_snapshot(model))
-    batches = [ray.put(batch_to(model.replay_buffer.sample(256), "cpu", slim=True)) for _ in range(4)]
     for seed in range(3):
         ray.get(updater.targets.remote(batches[seed], seed, 0, [snapshot]))
     before = _minor_page_faults(pid)
-    n_batches = 20
     for seed in range(n_batches):
-        ray.get(updater.targets.remote(batches[seed % 4], seed, 0, [snapshot]))
-    faults_per_batch = (_minor_page_faults(pid) - before) / n_batches
+        ray.get(updater.targets.remote(batches[seed % len(batches)], seed, 0, [snapshot]))
+    faults = (_minor_page_faults(pid) - before) / n_batches
     ray.kill(updater)
-    assert faults_per_batch < 500, faults_per_batch
+    return faults
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="reads page faults from /proc (Linux)")
+def test_updater_keeps_its_heap_between_batches():
+    # With glibc's adaptive thresholds a Ray actor gave the heap back after every batch of 256 x 16 candidates and
+    # faulted it in again. The actors fix the thresholds (keep_freed_heap); measured against an actor without the fix
+    # in the same run, since the absolute count depends on the machine (CI saw 600 per batch with the fix).
+    model = reach_model(policy_kwargs=dict(net_arch=[256, 256]), batch_size=256, learning_starts=200)
+    _fill_buffer(model, 120)
+    snapshot = ray.put(target_snapshot(model))
+    batches = [ray.put(batch_to(model.replay_buffer.sample(256), "cpu", slim=True)) for _ in range(4)]
+    fixed = _faults_per_batch(BellmanUpdater, model, batches, snapshot)
+    default = _faults_per_batch(_default_heap_updater(), model, batches, snapshot)
+    print(f"minor page faults per batch: {fixed:.0f} with the fix, {default:.0f} without")
+    assert fixed < default / 2, (fixed, default)
 
 
 @pytest.mark.parametrize("label_while_waiting", [True, False])
