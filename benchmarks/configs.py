@@ -197,6 +197,14 @@ EXPERIMENTS: dict[str, Experiment] = {
         model_kwargs=V3_MODEL_KWARGS,
         description="v3 with half of every batch from the offline data all run (RLPD's symmetric sampling)",
     ),
+    # A wider acting search (4x the samples, 3 iterations): re-evaluating trained v3-style models with it raised
+    # their success by 0.02-0.09 (benchmarks/acting_cem.py, README); here it acts so from the first step on.
+    "pickplace_v8_acting_cem": relabelled(
+        PICK,
+        BUDGET,
+        dict(policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", cem_samples=256, cem_elites=10, cem_iterations=3)),
+        "v3 acting with a wider CEM search (256 samples, 10 elites, 3 iterations instead of 64 / 6 / 2)",
+    ),
     "push_v3_relabel_mean_heads": relabelled(PUSH, BUDGET, V3_MODEL_KWARGS, "Push with the v3 recipe"),
     # Issue 12's headline: the v3 recipe through distributed.learn, against its synchronous runs above.
     "pickplace_v3_distributed": relabelled(

@@ -52,6 +52,7 @@ GROUPS = {
         "pickplace_v5_obs_norm",
         "pickplace_v6_utd2_distributed",
         "pickplace_v7_symmetric",
+        "pickplace_v8_acting_cem",
     ],
     "push_candidates": ["push_full_her", "push_v3_relabel_mean_heads", "push_tqc_her"],
     "pickplace_300k": ["pickplace_v3_300k", "pickplace_normal_her"],
@@ -98,6 +99,7 @@ ABLATIONS = [
     ("v3 + observation/goal normalisation", "pickplace_v5_obs_norm", "pickplace_v3_relabel_mean_heads"),
     ("v3 + 2 gradient steps per env step (distributed)", "pickplace_v6_utd2_distributed", "pickplace_v3_relabel_mean_heads"),
     ("v3 + half of each batch offline (symmetric sampling)", "pickplace_v7_symmetric", "pickplace_v3_relabel_mean_heads"),
+    ("v3 acting with a wider CEM (256 x 10 x 3)", "pickplace_v8_acting_cem", "pickplace_v3_relabel_mean_heads"),
     ("Push: v3 recipe against the paper's recipe", "push_v3_relabel_mean_heads", "push_full_her"),
 ]
 # Success rate the brief asks the headline runs to reach.

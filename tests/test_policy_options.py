@@ -135,3 +135,43 @@ def test_target_bfloat16_follows_the_device_unless_set():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert policy.target_bfloat16 is True
+
+
+@pytest.mark.parametrize("target_cem_samples", [16, None])
+def test_set_acting_changes_the_search_and_is_kept_on_save_load(tmp_path, target_cem_samples):
+    model = point_model(target_cem_samples=target_cem_samples)
+    model.learn(100)
+    trained_target = model.policy.target_cem_config
+    env = PointGoalEnv(episode_length=10)
+    observations = [env.reset(seed=seed)[0] for seed in range(8)]
+    before = [model.predict(obs, deterministic=True)[0] for obs in observations]
+
+    model.set_acting(cem_samples=128, cem_iterations=3, action_heads="min")
+    config = model.policy.cem_config
+    assert (config.n_samples, config.n_elites, config.n_iterations) == (128, 6, 3)
+    assert model.policy.action_heads == "min"
+    assert model.policy.cem_fixed_noise.shape == (3, 128, model.policy.action_dim)
+    assert model.policy.target_cem_config == trained_target
+    after = [model.predict(obs, deterministic=True)[0] for obs in observations]
+    assert any(not np.array_equal(a, b) for a, b in zip(before, after, strict=True))
+
+    model.save(tmp_path / "model")
+    loaded = QTOpt.load(tmp_path / "model", env=PointGoalEnv(episode_length=10))
+    assert loaded.policy.cem_config == config and loaded.policy.action_heads == "min"
+    # A target CEM that followed the acting one (None) keeps the settings the Q-networks were trained with.
+    assert loaded.policy.target_cem_config == trained_target
+    for obs, action in zip(observations, after, strict=True):
+        np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], action)
+
+
+def test_set_acting_rejects_bad_values_and_changes_nothing():
+    model = point_model()
+    config, heads = model.policy.cem_config, model.policy.action_heads
+    with pytest.raises(ValueError, match="cem_elites"):
+        model.set_acting(cem_elites=200, action_heads="min")
+    with pytest.raises(ValueError, match="action_heads"):
+        model.set_acting(cem_samples=128, action_heads="max")
+    with pytest.raises(ValueError, match="cem_samples"):
+        model.set_acting(cem_samples=0)
+    assert model.policy.cem_config == config and model.policy.action_heads == heads
+    assert model.policy_kwargs == {**TINY}

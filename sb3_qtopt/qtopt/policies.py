@@ -1,5 +1,6 @@
 """Policies for QT-Opt: an ensemble of Q-networks whose greedy action is found by CEM."""
 
+import dataclasses
 import functools
 import warnings
 from typing import Any
@@ -190,12 +191,45 @@ class QTOptPolicy(BasePolicy):
             lr=lr_schedule(1),  # type: ignore[call-arg]
             **self.optimizer_kwargs,
         )
-        # Fixed noise makes deterministic actions a pure function of the observation
-        # (reproducible across calls and after save/load), while exploration draws fresh noise.
+        self.register_buffer("cem_fixed_noise", self._fixed_noise())
+
+    def _fixed_noise(self) -> th.Tensor:
+        """
+        Noise of the deterministic acting CEM, drawn from a fixed seed.
+
+        Fixed noise makes deterministic actions a pure function of the observation (reproducible across calls and
+        after save/load), while exploration draws fresh noise.
+
+        :return: Standard-normal noise ``(cem_iterations, cem_samples, action_dim)``.
+        """
         generator = th.Generator().manual_seed(0)
         config = self.cem_config
-        noise = th.randn(config.n_iterations, config.n_samples, self.action_dim, generator=generator)
-        self.register_buffer("cem_fixed_noise", noise)
+        return th.randn(config.n_iterations, config.n_samples, self.action_dim, generator=generator)
+
+    def set_acting(
+        self,
+        cem_samples: int | None = None,
+        cem_elites: int | None = None,
+        cem_iterations: int | None = None,
+        action_heads: str | None = None,
+    ) -> None:
+        """
+        Change how the greedy action is searched for; the Q-networks and the target CEM stay as they are.
+
+        :param cem_samples: CEM samples per state and iteration when acting (``None``: unchanged).
+        :param cem_elites: CEM elites when acting (``None``: unchanged).
+        :param cem_iterations: CEM iterations when acting (``None``: unchanged).
+        :param action_heads: ``"first"``, ``"mean"`` or ``"min"`` of the online Q-heads (``None``: unchanged).
+        """
+        if action_heads is not None and action_heads not in ACTION_HEADS:
+            raise ValueError(f"action_heads must be one of {ACTION_HEADS}, got {action_heads!r}")
+        changes = dict(n_samples=cem_samples, n_elites=cem_elites, n_iterations=cem_iterations)
+        self.cem_config = dataclasses.replace(
+            self.cem_config, **{field: value for field, value in changes.items() if value is not None}
+        )
+        if action_heads is not None:
+            self.action_heads = action_heads
+        self.cem_fixed_noise = self._fixed_noise().to(self.cem_fixed_noise.device)
 
     def make_critic(self) -> ContinuousCritic:
         """

@@ -404,9 +404,14 @@ class QTOpt(OffPolicyAlgorithm):
         if self.env is None or env_states is None:
             return
         if len(env_states) != self.env.num_envs or not self.env.has_attr("set_resume_state"):
+            this_env = (
+                f"{self.env.num_envs} envs"
+                if len(env_states) != self.env.num_envs
+                else "no resumable wrappers (e.g. SeededResetWrapper)"
+            )
             warnings.warn(
-                f"the saved run had {len(env_states)} envs with resumable wrappers, this env has {self.env.num_envs} "
-                "envs: the continuation starts new episodes instead of the saved run's"
+                f"the saved run had {len(env_states)} envs with resumable wrappers, this env has {this_env}: "
+                "the continuation starts new episodes instead of the saved run's"
             )
             return
         for index, env_state in enumerate(env_states):
@@ -606,6 +611,37 @@ class QTOpt(OffPolicyAlgorithm):
             batch_actions = batch_actions.copy()
             batch_actions[explore] = np.random.uniform(low, high, size=(int(explore.sum()), *low.shape))
         return batch_actions.reshape(actions.shape), state
+
+    def set_acting(
+        self,
+        cem_samples: int | None = None,
+        cem_elites: int | None = None,
+        cem_iterations: int | None = None,
+        action_heads: str | None = None,
+    ) -> None:
+        """
+        Change how the policy searches for its actions, e.g. a wider CEM search to deploy a trained model.
+
+        The Q-networks are untouched; exploration uses the new settings too, and ``save()``/``load()`` keep them.
+
+        :param cem_samples: CEM samples per state and iteration when acting (``None``: unchanged).
+        :param cem_elites: CEM elites when acting (``None``: unchanged).
+        :param cem_iterations: CEM iterations when acting (``None``: unchanged).
+        :param action_heads: ``"first"``, ``"mean"`` or ``"min"`` of the online Q-heads (``None``: unchanged).
+        """
+        changes = dict(
+            cem_samples=cem_samples, cem_elites=cem_elites, cem_iterations=cem_iterations, action_heads=action_heads
+        )
+        changes = {name: value for name, value in changes.items() if value is not None}
+        self.policy.set_acting(**changes)
+        # The saved policy_kwargs rebuild the policy on load: its fixed CEM noise must have the new shape, and target
+        # settings left to follow the acting ones (None) are pinned to what the Q-networks were trained with.
+        target = self.policy.target_cem_config
+        trained_targets = dict(
+            target_cem_samples=target.n_samples, target_cem_elites=target.n_elites, target_cem_iterations=target.n_iterations
+        )
+        pinned = {name: value for name, value in trained_targets.items() if self.policy_kwargs.get(name, 0) is None}
+        self.policy_kwargs = {**self.policy_kwargs, **pinned, **changes}
 
     def learn(
         self: SelfQTOpt,
