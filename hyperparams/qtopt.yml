@@ -138,6 +138,9 @@ PandaPush-v3:
 # Against: the normal buffer without the two changes 0.86 / 0.86 / 0.80 (+0.04, Welch p 0.29: the best mean
 #   measured, not a significant gain), the paper's method (hyperparams/qtopt_paper.yml: dynamic buffer + EBP)
 #   0.76 / 0.88 / 0.82. README "Towards near-perfect success" has the rest.
+# To deploy a trained model: model.set_acting(cem_samples=256, cem_elites=10, cem_iterations=3) re-evaluated five
+#   trained PickAndPlace models at 0.89 against 0.84 with the trained search (benchmarks/acting_cem.py, 100
+#   episodes each; no gain on Push).
 PandaPickAndPlace-v3:
   <<: *her-defaults
   n_timesteps: !!float 1.2e5
