@@ -2,7 +2,7 @@
 Success of trained models under other acting searches: the same Q-networks, other CEM settings and Q-heads.
 
 Each model (a checkpoint's ``model.zip`` with the seed of its run) is evaluated on the runner's test episodes
-(``100_000 + 1_000 * seed``, benchmarks/run.py) once per setting, through ``QTOpt.set_acting``; one json line per
+(``configs.eval_seed``, as benchmarks/run.py) once per setting, through ``QTOpt.set_acting``; one json line per
 model and setting is appended to ``--out``.
 
     OMP_NUM_THREADS=1 python benchmarks/acting_cem.py \
@@ -27,22 +27,20 @@ def main() -> None:
 
     import panda_gym  # noqa: F401
     import torch as th
-    from stable_baselines3.common.env_util import make_vec_env
+    from configs import eval_seed, load_trained, parse_search
 
-    from sb3_qtopt import QTOpt
     from sb3_qtopt.common.evaluation import evaluate_success
 
     th.set_num_threads(1)
-    settings = [tuple(int(part) for part in setting.split("x")) for setting in args.settings]
+    settings = [parse_search(setting) for setting in args.settings]
     for spec in args.models:
         path, seed = spec.rsplit(":", 1)
-        # SB3 needs an env to load a model whose replay buffer is a HerReplayBuffer
-        model = QTOpt.load(path, env=make_vec_env(args.env, n_envs=1), device="cpu")
+        model = load_trained(path, args.env)
         trained = model.policy.cem_config, model.policy.action_heads
         for samples, elites, iterations in settings:
             for heads in args.heads:
                 model.set_acting(cem_samples=samples, cem_elites=elites, cem_iterations=iterations, action_heads=heads)
-                result = evaluate_success(model, args.env, args.episodes, 100_000 + 1_000 * int(seed))
+                result = evaluate_success(model, args.env, args.episodes, eval_seed(int(seed)))
                 row = dict(model=path, seed=int(seed), samples=samples, elites=elites, iterations=iterations)
                 row.update(heads=heads, trained_with=f"{trained[0].n_samples}x{trained[0].n_iterations} {trained[1]}")
                 with args.out.open("a") as out:

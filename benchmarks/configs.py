@@ -307,6 +307,32 @@ TEST_EXPERIMENTS: dict[str, Experiment] = {
 }
 
 
+def eval_seed(seed: int) -> int:
+    """
+    :param seed: Seed of the run.
+    :return: Seed of the run's first test episode (test episodes ``k`` use ``eval_seed(seed) + k``).
+    """
+    return 100_000 + 1_000 * seed
+
+
+def parse_search(text: str) -> tuple[int, int, int]:
+    """
+    :param text: An acting CEM search written ``SAMPLESxELITESxITERATIONS``, e.g. ``"256x10x3"``.
+    :return: ``(cem_samples, cem_elites, cem_iterations)``.
+    """
+    samples, elites, iterations = (int(part) for part in text.split("x"))
+    return samples, elites, iterations
+
+
+def load_trained(path: str, env_id: str) -> QTOpt:
+    """
+    :param path: A saved QTOpt model (a checkpoint's ``model.zip``).
+    :param env_id: Its environment id (SB3 needs an env to load a model whose replay buffer is a HerReplayBuffer).
+    :return: The model, on the CPU.
+    """
+    return QTOpt.load(path, env=make_vec_env(env_id, n_envs=1), device="cpu")
+
+
 def _seeded_hgg_env(env: gym.Env) -> gym.Env:
     return HGGGoalWrapper(SeededResetWrapper(env))
 

@@ -2,7 +2,7 @@
 Where a trained PickAndPlace/Push policy still fails: test episodes split by the goal's height and what the object did.
 
 Loads a saved model (a checkpoint's ``model.zip``), runs deterministic test episodes with the runner's seeds
-(``100_000 + 1_000 * seed``, as benchmarks/run.py) and counts, per goal kind (on the table / in the air), the
+(``configs.eval_seed``, as benchmarks/run.py) and counts, per goal kind (on the table / in the air), the
 episodes that succeeded, that never moved the object, that dropped it off the table, that lifted it but missed, and
 that moved it without lifting (the final distances of the failures come with them).
 
@@ -58,22 +58,18 @@ def main() -> None:
 
     import panda_gym  # noqa: F401
     import torch as th
-
-    from sb3_qtopt import QTOpt
+    from configs import eval_seed, load_trained, parse_search
 
     th.set_num_threads(1)
-    from stable_baselines3.common.env_util import make_vec_env
-
-    # SB3 needs an env to load a model whose replay buffer is a HerReplayBuffer
-    model = QTOpt.load(args.model, env=make_vec_env(args.env, n_envs=1), device="cpu")
+    model = load_trained(str(args.model), args.env)
     if args.acting is not None or args.heads is not None:
-        samples, elites, iterations = (int(part) for part in args.acting.split("x")) if args.acting else (None,) * 3
+        samples, elites, iterations = parse_search(args.acting) if args.acting else (None, None, None)
         model.set_acting(cem_samples=samples, cem_elites=elites, cem_iterations=iterations, action_heads=args.heads)
     env = gym.make(args.env)
     counts: Counter[tuple[str, str]] = Counter()
     final_distances: dict[str, list[float]] = {"table": [], "air": []}
     missed_by: dict[str, list[float]] = {"table": [], "air": []}
-    first_seed = 100_000 + 1_000 * args.seed
+    first_seed = eval_seed(args.seed)
     for episode in range(args.episodes):
         obs, _ = env.reset(seed=first_seed + episode)
         path, done, info = [obs["achieved_goal"]], False, {}

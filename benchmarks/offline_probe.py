@@ -87,7 +87,7 @@ def main() -> None:
 
     import panda_gym  # noqa: F401
     import torch as th
-    from configs import EXPERIMENTS, build
+    from configs import EXPERIMENTS, build, eval_seed
 
     from sb3_qtopt import PDExpertCallback
     from sb3_qtopt.common.evaluation import success_rate
@@ -106,10 +106,10 @@ def main() -> None:
     path = RESULTS / f"{args.config}_{args.label}_{args.seed}.csv"
     rows = []
     done = 0
-    eval_seed = 100_000 + 1_000 * args.seed
-    observations, expert_actions = expert_states(experiment.env_id, 10, eval_seed)
+    first_test_seed = eval_seed(args.seed)
+    observations, expert_actions = expert_states(experiment.env_id, 10, first_test_seed)
     while True:
-        success = success_rate(model, experiment.env_id, args.eval_episodes, eval_seed)
+        success = success_rate(model, experiment.env_id, args.eval_episodes, first_test_seed)
         agreement = {key: round(value, 3) for key, value in expert_agreement(model, observations, expert_actions).items()}
         rows.append(
             {"gradient_steps": done, "wall_s": round(time.perf_counter() - start, 1), "success_rate": success, **agreement}

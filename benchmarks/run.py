@@ -335,7 +335,7 @@ def run_one(config: str, seed: int, eval_episodes: int) -> None:
 
     import panda_gym  # noqa: F401
     import torch as th
-    from configs import EXPERIMENTS, TEST_EXPERIMENTS, build
+    from configs import EXPERIMENTS, TEST_EXPERIMENTS, build, eval_seed
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
     from sb3_qtopt import HGGCallback
@@ -343,7 +343,7 @@ def run_one(config: str, seed: int, eval_episodes: int) -> None:
 
     th.set_num_threads(1)
     experiment = {**EXPERIMENTS, **TEST_EXPERIMENTS}[config]
-    eval_seed = 100_000 + 1_000 * seed
+    first_test_seed = eval_seed(seed)
 
     model, callbacks = build(experiment, seed)
     state: dict[str, Any] = {"online_steps": 0, "wall_s": 0.0, "offline_steps": experiment.offline_steps, "rows": []}
@@ -359,7 +359,7 @@ def run_one(config: str, seed: int, eval_episodes: int) -> None:
     start = time.perf_counter() - state["wall_s"]
 
     def record(online_steps: int) -> None:
-        success = success_rate(model, experiment.env_id, eval_episodes, eval_seed)
+        success = success_rate(model, experiment.env_id, eval_episodes, first_test_seed)
         fraction = getattr(model.replay_buffer, "offline_fraction", None)
         row = {
             "env_steps": online_steps + state["offline_steps"],

@@ -629,19 +629,18 @@ class QTOpt(OffPolicyAlgorithm):
         :param cem_iterations: CEM iterations when acting (``None``: unchanged).
         :param action_heads: ``"first"``, ``"mean"`` or ``"min"`` of the online Q-heads (``None``: unchanged).
         """
-        changes = dict(
-            cem_samples=cem_samples, cem_elites=cem_elites, cem_iterations=cem_iterations, action_heads=action_heads
-        )
-        changes = {name: value for name, value in changes.items() if value is not None}
-        self.policy.set_acting(**changes)
-        # The saved policy_kwargs rebuild the policy on load: its fixed CEM noise must have the new shape, and target
-        # settings left to follow the acting ones (None) are pinned to what the Q-networks were trained with.
-        target = self.policy.target_cem_config
-        trained_targets = dict(
-            target_cem_samples=target.n_samples, target_cem_elites=target.n_elites, target_cem_iterations=target.n_iterations
-        )
-        pinned = {name: value for name, value in trained_targets.items() if self.policy_kwargs.get(name, 0) is None}
-        self.policy_kwargs = {**self.policy_kwargs, **pinned, **changes}
+        self.policy.set_acting(cem_samples, cem_elites, cem_iterations, action_heads)
+        # The saved policy_kwargs rebuild the policy on load, so they take the policy's settings as they now are: the
+        # fixed CEM noise gets the new shape, and target settings that followed the acting ones (None) keep what the
+        # Q-networks were trained with.
+        settings = self.policy._get_constructor_parameters()
+        names = ["cem_samples", "cem_elites", "cem_iterations", "action_heads"]
+        names += [
+            name
+            for name in ("target_cem_samples", "target_cem_elites", "target_cem_iterations")
+            if self.policy_kwargs.get(name, 0) is None
+        ]
+        self.policy_kwargs = {**self.policy_kwargs, **{name: settings[name] for name in names}}
 
     def learn(
         self: SelfQTOpt,
