@@ -54,6 +54,9 @@ GROUPS = {
         "pickplace_v7_symmetric",
         "pickplace_v8_acting_cem",
     ],
+    # Issue 16: gymnasium-robotics Fetch tasks, the paper's full method against TQC + HER.
+    "headline_fetch_pickplace": ["fetch_pickplace_full_her", "fetch_pickplace_full_hgg", "fetch_pickplace_tqc_her"],
+    "headline_fetch_push": ["fetch_push_full_her", "fetch_push_tqc_her"],
     "push_candidates": ["push_full_her", "push_v3_relabel_mean_heads", "push_tqc_her"],
     "pickplace_300k": ["pickplace_v3_300k", "pickplace_normal_her"],
     # Issue 12: the same recipe through distributed.learn (1 collector + 1 updater) and through model.learn.
@@ -89,6 +92,8 @@ CLAIMS = [
     ("headline", "QT-Opt full method beats TQC + HER (Push)", "push_full_her", "push_tqc_her"),
     ("headline", "the dynamic buffer beats a normal buffer at 150k", "pickplace_full_her", "pickplace_normal_her"),
     ("headline", "HGG beats HER at 150k (dynamic buffer, full method)", "pickplace_full_hgg", "pickplace_full_her"),
+    ("Fetch", "QT-Opt full method beats TQC + HER (FetchPickAndPlace)", "fetch_pickplace_full_her", "fetch_pickplace_tqc_her"),
+    ("Fetch", "QT-Opt full method beats TQC + HER (FetchPush)", "fetch_push_full_her", "fetch_push_tqc_her"),
 ]
 # Issue 13's levers, as (lever, candidate configuration, the configuration it changes): README's ablation table.
 ABLATIONS = [
@@ -350,6 +355,8 @@ def main() -> None:
         + per_seed_table(headline)
         + "\n\nIssue 12: the same recipe through distributed.learn and model.learn, seed by seed (finished runs):\n\n"
         + per_seed_table(GROUPS["pickplace_distributed"])
+        + "\n\nIssue 16: Fetch tasks, seed by seed (finished runs):\n\n"
+        + per_seed_table(GROUPS["headline_fetch_pickplace"] + GROUPS["headline_fetch_push"])
         + "\n\nPaper claims (final success of finished runs):\n\n"
         + claims_table()
         + "\n\nIssue 13 levers (finished runs):\n\n"
