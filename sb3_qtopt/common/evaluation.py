@@ -29,7 +29,10 @@ def evaluate_success(
     Episode ``k`` starts from ``env.reset(seed=seed + k)`` on environments made here, never the training ones, so
     it always uses the real goal distribution (never HGG goals) and is reproducible. The ``n_envs`` envs are
     stepped in lock-step by hand rather than through a VecEnv: VecEnv auto-resets are unseeded, and panda-gym v3
-    then draws a fresh task generator from OS entropy. Which env runs which episode does not change the result.
+    then draws a fresh task generator from OS entropy. The result is reproducible for a given ``n_envs``, but not
+    across ``n_envs``: a panda-gym (PyBullet) env reset with a seed does not replay a fresh env's episode exactly
+    (the simulation keeps state from earlier episodes), so a learned policy can end some episodes differently
+    when they run on another env.
 
     :param model: Anything with SB3's ``predict(obs, state, episode_start, deterministic=True)`` (model, PD controller).
     :param env_id: Gymnasium id of a goal environment reporting ``info["is_success"]``.
@@ -91,7 +94,7 @@ def success_rate(model: Any, env_id: str, n_episodes: int = 50, seed: int = 0, n
     :param env_id: Gymnasium id of a goal environment reporting ``info["is_success"]``.
     :param n_episodes: Number of test episodes.
     :param seed: Seed of the first episode.
-    :param n_envs: Number of envs stepped together (the result does not depend on it).
+    :param n_envs: Number of envs stepped together (see :func:`evaluate_success`: keep it fixed to compare runs).
     :return: Success rate in ``[0, 1]``.
     """
     return evaluate_success(model, env_id, n_episodes, seed, n_envs)["success_rate"]
