@@ -28,6 +28,7 @@ GROUPS = {
         "pickplace_full_hgg_v0_unscaled_value",
         "pickplace_normal_her",
         "pickplace_v3_relabel_mean_heads",
+        "pickplace_v8_acting_cem",
         "pickplace_tqc_her",
     ],
     "headline_push": ["push_full_her", "push_v3_relabel_mean_heads", "push_tqc_her"],

@@ -92,9 +92,11 @@ PandaSlide-v3: &her-defaults
         c: 3.0
         lipschitz: 5.0
 
-# The same recipe as PandaPickAndPlace-v3 below (issue 13's v3: PD data in a normal buffer, relabel_dones, acting
-# on the mean of the Q-heads, offline pre-training, bounded fast targets). Same settings as benchmarks/configs.py
-# "push_v3_relabel_mean_heads" (tests/test_zoo.py checks that they agree); n_timesteps counts online steps only.
+# Issue 13's v3 recipe (PD data in a normal buffer, relabel_dones, acting on the mean of the Q-heads, offline
+# pre-training, bounded fast targets): PandaPickAndPlace-v3 below without its wider acting search, which did not
+# help Push (v3's trained Push model: 0.93 with its own search, 0.91 with 256 / 10 / 3). Same settings as
+# benchmarks/configs.py "push_v3_relabel_mean_heads" (tests/test_zoo.py checks that they agree); n_timesteps counts
+# online steps only.
 # success: 0.86 / 0.94 / 0.92 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.91 +- 0.10, 95% CI;
 #   mean of the last three evaluations 0.77 / 0.85 / 0.88); seed 2 took 5320 s on one core of a 2-core CPU
 #   (2026-12-18, resumed across two sessions), seeds 0 / 1 7911 / 7249 s on a 3-4x slower machine:
@@ -124,23 +126,23 @@ PandaPush-v3:
     - sb3_qtopt.OfflinePretrainCallback:
         gradient_steps: 5000
 
-# Our best measured recipe (issue 13): PD-expert offline data (30k steps, the paper's mixture) kept in a normal
-# buffer (HerHggReplayBuffer, offline and online data sampled uniformly, HER), HER-relabelled successes made
-# terminal as real ones are (relabel_dones=True), the acting CEM maximising the mean of the Q-heads, offline
-# pre-training (5k gradient steps) and bounded fast targets (tau 0.05, a lagged copy every 200 steps, targets
-# clipped to [-1/(1-gamma), 0]). Same settings as benchmarks/configs.py "pickplace_v3_relabel_mean_heads"
-# (tests/test_zoo.py checks that they agree); n_timesteps counts online steps only (30k offline + 120k online).
-# success: 0.90 / 0.92 / 0.80 / 0.90 at 150k env steps (seeds 0 / 1 / 2 / 3, 50 test episodes; mean 0.88 +- 0.09,
-#   95% CI; mean of the last three evaluations 0.79 / 0.91 / 0.79 / 0.80), 3191 / 2052 s per run on one core of a
-#   2-core CPU (2026-12-14; seed 2 on a 3-4x slower machine, 8025 s, 2026-12-17; seed 3 4083 s, 2026-12-18):
-#   python benchmarks/run.py --configs pickplace_v3_relabel_mean_heads --seeds 0 1 3 --jobs 2
-#   python benchmarks/run.py --configs pickplace_v3_300k --seeds 2   (its first 150k are the third seed)
-# Against: the normal buffer without the two changes 0.86 / 0.86 / 0.80 (+0.04, Welch p 0.29: the best mean
-#   measured, not a significant gain), the paper's method (hyperparams/qtopt_paper.yml: dynamic buffer + EBP)
-#   0.76 / 0.88 / 0.82. README "Towards near-perfect success" has the rest.
-# To deploy a trained model: model.set_acting(cem_samples=256, cem_elites=10, cem_iterations=3) re-evaluated five
-#   trained PickAndPlace models at 0.89 against 0.84 with the trained search (benchmarks/acting_cem.py, 100
-#   episodes each; no gain on Push).
+# Our best measured recipe (issue 13, "v8"): PD-expert offline data (30k steps, the paper's mixture) kept in a
+# normal buffer (HerHggReplayBuffer, offline and online data sampled uniformly, HER), HER-relabelled successes made
+# terminal as real ones are (relabel_dones=True), a wider acting CEM (256 samples, 10 elites, 3 iterations instead
+# of 64 / 6 / 2) maximising the mean of the Q-heads, offline pre-training (5k gradient steps) and bounded fast
+# targets (tau 0.05, a lagged copy every 200 steps, targets clipped to [-1/(1-gamma), 0]). Same settings as
+# benchmarks/configs.py "pickplace_v8_acting_cem" (tests/test_zoo.py checks that they agree); n_timesteps counts
+# online steps only (30k offline + 120k online).
+# success: 0.88 / 0.92 / 0.82 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.87 +- 0.13, 95% CI;
+#   mean of the last three evaluations 0.88 / 0.89 / 0.81), first evaluation >= 0.8 at 90k / 75k / 75k env steps,
+#   3974-4782 s per run on one core of a 2-core AMD EPYC beside another run (2026-12-18):
+#   python benchmarks/run.py --configs pickplace_v8_acting_cem --seeds 0 1 2 --jobs 2
+# Against v3 (the same with the 64 / 6 / 2 search, the previous entry; 4 seeds 0.90 / 0.92 / 0.80 / 0.90): the same
+#   final success (-0.01, Welch p 0.87), but 0.8 reached earlier (80k against 116k env steps on average, p 0.05),
+#   higher from 75k on (mean of those evaluations 0.81 against 0.74, p 0.08; last three +0.04, p 0.39), at the same
+#   wall time per step (155 against 157 s per 5k online steps on the same machine). Part of the gain is the search
+#   at test time alone (+0.05 on v3's trained models). The paper's method (hyperparams/qtopt_paper.yml: dynamic
+#   buffer + EBP): 0.76 / 0.88 / 0.82. README "Towards near-perfect success" has the rest.
 PandaPickAndPlace-v3:
   <<: *her-defaults
   n_timesteps: !!float 1.2e5
@@ -149,6 +151,9 @@ PandaPickAndPlace-v3:
   tau: 0.05
   lagged_target_interval: 200
   target_bounds: [-20.0, 0.0]
+  cem_samples: 256
+  cem_elites: 10
+  cem_iterations: 3
   target_cem_samples: 16
   target_cem_iterations: 1
   env_wrapper: sb3_qtopt.SeededResetWrapper

@@ -681,7 +681,7 @@ def test_yml_entry_builds(file, env_id):
 @pytest.mark.parametrize(
     ("file", "env_id", "config"),
     [
-        ("qtopt.yml", "PandaPickAndPlace-v3", "pickplace_v3_relabel_mean_heads"),
+        ("qtopt.yml", "PandaPickAndPlace-v3", "pickplace_v8_acting_cem"),
         ("qtopt.yml", "PandaPush-v3", "push_v3_relabel_mean_heads"),
         ("qtopt_paper.yml", "PandaPickAndPlace-v3", "pickplace_full_her"),
         ("qtopt_paper.yml", "PandaPush-v3", "push_full_her"),
@@ -702,14 +702,20 @@ def test_yml_entry_is_the_measured_benchmark_configuration(file, env_id, config)
     assert hyperparams["buffer_size"] >= experiment.budget  # never full: the capacity does not matter
 
     model_kwargs = {**configs.QTOPT_KWARGS, **experiment.model_kwargs}
-    assert eval(hyperparams["policy_kwargs"], namespace) == model_kwargs.pop("policy_kwargs")
+    policy_kwargs = dict(model_kwargs.pop("policy_kwargs"))
+    # QTOpt's CEM and ensemble arguments are aliases of the policy's: the yml gives them at the top level (where
+    # the anchor it merges sets them), the benchmark may give them in policy_kwargs.
+    aliases = ("n_critics", "cem_samples", "cem_elites", "cem_iterations", "target_cem_samples", "target_cem_elites")
+    model_kwargs.update({key: policy_kwargs.pop(key) for key in aliases if key in policy_kwargs})
+    assert eval(hyperparams["policy_kwargs"], namespace) == policy_kwargs
     for key, value in model_kwargs.items():
         expected = list(value) if isinstance(value, tuple) else value
         assert hyperparams[key] == pytest.approx(expected), key
     # The CEM and ensemble settings the benchmark leaves at QTOpt's defaults are the defaults in the yml too
     defaults = inspect.signature(QTOptPolicy.__init__).parameters
-    for key in ("n_critics", "cem_samples", "cem_elites", "cem_iterations", "target_cem_samples", "target_cem_elites"):
-        assert hyperparams[key] == defaults[key].default, key
+    for key in aliases:
+        if key not in model_kwargs:
+            assert hyperparams[key] == defaults[key].default, key
 
     buffer_class = eval(hyperparams["replay_buffer_class"], namespace)
     assert buffer_class is {"normal": HerHggReplayBuffer, "dynamic": EnergyDynamicBuffer}[experiment.buffer]
