@@ -30,6 +30,7 @@ import zoo_plugin
 from sb3_qtopt import HGGCallback, HGGGoalWrapper, OfflinePretrainCallback, PDExpertCallback, QTOpt
 from sb3_qtopt.buffers import EnergyDynamicBuffer, HerHggReplayBuffer
 from sb3_qtopt.qtopt.policies import QTOptPolicy
+from sb3_qtopt.qtopt.qtopt import POLICY_ALIASES
 from zoo_plugin.registration import HerBufferName, eval_namespace, merge_kwargs_value
 from zoo_plugin.sampler import (
     HGG_PARAMS,
@@ -705,15 +706,14 @@ def test_yml_entry_is_the_measured_benchmark_configuration(file, env_id, config)
     policy_kwargs = dict(model_kwargs.pop("policy_kwargs"))
     # QTOpt's CEM and ensemble arguments are aliases of the policy's: the yml gives them at the top level (where
     # the anchor it merges sets them), the benchmark may give them in policy_kwargs.
-    aliases = ("n_critics", "cem_samples", "cem_elites", "cem_iterations", "target_cem_samples", "target_cem_elites")
-    model_kwargs.update({key: policy_kwargs.pop(key) for key in aliases if key in policy_kwargs})
+    model_kwargs.update({key: policy_kwargs.pop(key) for key in POLICY_ALIASES if key in policy_kwargs})
     assert eval(hyperparams["policy_kwargs"], namespace) == policy_kwargs
     for key, value in model_kwargs.items():
         expected = list(value) if isinstance(value, tuple) else value
         assert hyperparams[key] == pytest.approx(expected), key
     # The CEM and ensemble settings the benchmark leaves at QTOpt's defaults are the defaults in the yml too
     defaults = inspect.signature(QTOptPolicy.__init__).parameters
-    for key in aliases:
+    for key in POLICY_ALIASES:
         if key not in model_kwargs:
             assert hyperparams[key] == defaults[key].default, key
 
