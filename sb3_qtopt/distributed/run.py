@@ -151,9 +151,20 @@ class DistributedRun:
         if refs:
             ray.wait(refs, num_returns=len(refs), timeout=timeout)
 
-    def _stop_actors(self) -> None:
-        for actor in self.collectors + self.updaters:
+    def _stop_actors(self, timeout: float = 30.0) -> None:
+        actors = self.collectors + self.updaters
+        for actor in actors:
             ray.kill(actor, no_restart=True)
+        # ray.kill only asks the GCS: a call sent straight to the worker can still be answered for a while, so wait
+        # until each actor is gone and the caller's Ray has its CPUs back when learn() returns.
+        deadline = time.monotonic() + timeout
+        for actor in actors:
+            while time.monotonic() < deadline:
+                try:
+                    ray.get(actor.ping.remote(), timeout=max(0.1, deadline - time.monotonic()))
+                except (RayActorError, ray.exceptions.GetTimeoutError):
+                    break
+                time.sleep(0.05)
         self.collectors, self.updaters = [], []
         self._in_flight.clear()
         if self.targets is not None:
