@@ -151,13 +151,13 @@ class DistributedRun:
         if refs:
             ray.wait(refs, num_returns=len(refs), timeout=timeout)
 
-    def _stop_actors(self, timeout: float = 30.0) -> None:
+    def _stop_actors(self, wait: bool = True, timeout: float = 30.0) -> None:
         actors = self.collectors + self.updaters
         for actor in actors:
             ray.kill(actor, no_restart=True)
         # ray.kill only asks the GCS: a call sent straight to the worker can still be answered for a while, so wait
         # until each actor is gone and the caller's Ray has its CPUs back when learn() returns.
-        deadline = time.monotonic() + timeout
+        deadline = time.monotonic() + (timeout if wait else 0.0)
         for actor in actors:
             while time.monotonic() < deadline:
                 try:
@@ -206,7 +206,7 @@ class DistributedRun:
             self.summary = self.stats.summary(self.utd_ratio, self._utd_achieved())
             self._drain()
         finally:
-            self._stop_actors()
+            self._stop_actors(wait=not started_ray)  # a Ray of our own is shut down next, actors and all
             model.env = original_env
             if started_ray:
                 ray.shutdown()
