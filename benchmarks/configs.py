@@ -86,6 +86,10 @@ DYNAMIC_KWARGS: dict[str, Any] = dict(energy_sampling_prob=0.25, clip_energy=0.5
 
 # Issue 13's best measured recipe so far (with the buffer's relabel_dones=True): act on the mean of the Q-heads.
 V3_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[256, 256], action_heads="mean"))
+# v3 acting with a wider CEM search (the zoo's PandaPickAndPlace-v3 entry).
+V8_MODEL_KWARGS: dict[str, Any] = dict(
+    policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", cem_samples=256, cem_elites=10, cem_iterations=3)
+)
 
 
 def linear_decay(start: float, end: float) -> Callable[[float], float]:
@@ -202,8 +206,16 @@ EXPERIMENTS: dict[str, Experiment] = {
     "pickplace_v8_acting_cem": relabelled(
         PICK,
         BUDGET,
-        dict(policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", cem_samples=256, cem_elites=10, cem_iterations=3)),
+        V8_MODEL_KWARGS,
         "v3 acting with a wider CEM search (256 samples, 10 elites, 3 iterations instead of 64 / 6 / 2)",
+    ),
+    # HER-compatible n-step returns (issue 13's lever list): 3 rewards of the episode under the sample's own goal,
+    # cut at the first success; the rest of v8 unchanged.
+    "pickplace_v9_n_step3": relabelled(
+        PICK,
+        BUDGET,
+        {**V8_MODEL_KWARGS, "n_steps": 3},
+        "v8 with 3-step returns (relabelled goals scored at every step of the window)",
     ),
     "push_v3_relabel_mean_heads": relabelled(PUSH, BUDGET, V3_MODEL_KWARGS, "Push with the v3 recipe"),
     # Issue 12's headline: the v3 recipe through distributed.learn, against its synchronous runs above.

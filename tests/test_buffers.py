@@ -397,3 +397,97 @@ def test_samples_carry_the_next_stored_action():
     np.testing.assert_allclose(batch.next_actions[:, 0].numpy(), traj / 10, atol=1e-6)
     np.testing.assert_allclose(batch.actions[:, 1].numpy(), step / 10, atol=1e-6)
     assert (step == last).any() and (step < last).any()
+
+
+# --------------------------------------------------------------------------- n-step returns
+def expected_n_step(achieved: np.ndarray, goal: np.ndarray, step: int, real: bool, n: int, gamma: float) -> tuple:
+    """Walk the episode from ``step`` as the n-step definition says; returns (return, steps used, done)."""
+    last = len(achieved) - 2
+    total, k = 0.0, 0
+    while True:
+        reward = -float(np.linalg.norm(achieved[step + k + 1] - goal) > 0.05)
+        total += gamma**k * reward
+        terminal = step + k == last if real else reward == 0.0
+        if terminal or k == n - 1 or step + k == last:
+            return total, k + 1, terminal
+        k += 1
+
+
+@pytest.mark.parametrize("relabel_dones", [True, False])
+def test_n_step_returns_follow_each_samples_goal(relabel_dones):
+    n, gamma = 3, 0.5
+    buffer = make_buffer(HerHggReplayBuffer, relabel_dones=relabel_dones, n_steps=n, gamma=gamma)
+    achieved = line(7, dx=0.1).astype(np.float32)
+    add_episode(buffer, achieved, traj_id=1.0)
+    batch = buffer.sample(400)
+    goals = batch.observations["desired_goal"].numpy()
+    steps = batch.observations["observation"][:, 2].numpy().astype(int)
+    real = np.isclose(goals, 5.0).all(axis=1)
+    assert real.any() and (~real).any()
+    for i in range(len(steps)):
+        if not relabel_dones and not real[i]:
+            continue  # SB3's rule: relabelled samples keep the stored done (checked below)
+        total, used, done = expected_n_step(achieved, goals[i], steps[i], bool(real[i]), n, gamma)
+        assert batch.rewards[i, 0].item() == pytest.approx(total)
+        assert batch.discounts[i, 0].item() == pytest.approx(gamma**used)
+        assert batch.dones[i, 0].item() == float(done)
+        assert batch.next_observations["observation"][i, 2].item() == steps[i] + used
+        np.testing.assert_allclose(batch.next_observations["desired_goal"][i].numpy(), goals[i])
+    used = np.round(np.log(batch.discounts[:, 0].numpy()) / np.log(gamma)).astype(int)
+    assert set(used) == {1, 2, 3}  # windows cut by success, by the episode's end, and full ones
+    if not relabel_dones:
+        # Relabelled samples: terminal only at the stored end of the episode.
+        ends = steps + used - 1 == len(achieved) - 2
+        np.testing.assert_array_equal(batch.dones[~real, 0].numpy(), ends[~real].astype(np.float32))
+
+
+def test_n_steps_one_is_the_one_step_sample():
+    one = make_buffer(HerHggReplayBuffer, relabel_dones=True)
+    add_episode(one, line(7, dx=0.1), traj_id=1.0)
+    np.random.seed(1)
+    batch = one.sample(64)
+    assert batch.discounts is None
+    three = make_buffer(HerHggReplayBuffer, relabel_dones=True, n_steps=3, gamma=0.9)
+    add_episode(three, line(7, dx=0.1), traj_id=1.0)
+    np.random.seed(1)
+    longer = three.sample(64)
+    # Same draws: same observations and actions, only the returns' horizon differs.
+    for key in batch.observations:
+        np.testing.assert_array_equal(batch.observations[key].numpy(), longer.observations[key].numpy())
+    one_step = np.isclose(longer.discounts[:, 0].numpy(), 0.9)
+    assert one_step.any() and (~one_step).any()
+    # A window of one step (cut by a success or the episode's end) is exactly the one-step sample.
+    for name in ("rewards", "dones"):
+        np.testing.assert_array_equal(getattr(batch, name)[one_step].numpy(), getattr(longer, name)[one_step].numpy())
+    for key in batch.next_observations:
+        np.testing.assert_array_equal(
+            batch.next_observations[key][one_step].numpy(), longer.next_observations[key][one_step].numpy()
+        )
+
+
+def test_qtopt_gives_its_n_steps_and_gamma_to_the_goal_buffer():
+    from sb3_qtopt import QTOpt
+
+    env = point_vec_env()
+    model = QTOpt("MultiInputPolicy", env, n_steps=3, gamma=0.9, learning_starts=0, buffer_size=300)
+    assert (model.replay_buffer.n_steps, model.replay_buffer.gamma) == (3, 0.9)
+    sb3_way = QTOpt("MultiInputPolicy", env, replay_buffer_kwargs=dict(n_steps=2), buffer_size=300)
+    assert (sb3_way.n_steps, sb3_way.replay_buffer.n_steps, sb3_way.replay_buffer.gamma) == (2, 2, sb3_way.gamma)
+    with pytest.raises(ValueError, match="n_steps"):
+        QTOpt("MultiInputPolicy", env, n_steps=3, replay_buffer_kwargs=dict(n_steps=2), buffer_size=300)
+    with pytest.raises(ValueError, match="gamma"):
+        QTOpt("MultiInputPolicy", env, gamma=0.9, replay_buffer_kwargs=dict(n_steps=2, gamma=0.5), buffer_size=300)
+    with pytest.raises(ValueError, match="n_steps"):
+        make_buffer(HerHggReplayBuffer, n_steps=0)
+
+
+def test_buffer_pickled_before_n_step_returns_samples_one_step():
+    # Checkpoints written by earlier versions have no n_steps/gamma in their pickled buffer.
+    buffer = make_buffer(HerHggReplayBuffer)
+    add_episode(buffer, line(7, dx=0.1), traj_id=1.0)
+    state = buffer.__getstate__()
+    del state["n_steps"], state["gamma"]
+    old = HerHggReplayBuffer.__new__(HerHggReplayBuffer)
+    old.__setstate__(state)
+    old.set_env(buffer.env)
+    assert old.n_steps == 1 and old.sample(8).discounts is None

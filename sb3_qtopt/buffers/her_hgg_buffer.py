@@ -1,5 +1,6 @@
 """HER replay buffer with offline markers, next actions and an episode-end hook."""
 
+import copy
 from collections.abc import Callable, Iterator
 from typing import Any, NamedTuple
 
@@ -78,6 +79,9 @@ class HerHggReplayBuffer(HerReplayBuffer):
     :param goal_selection_strategy: HER strategy: ``"future"``, ``"final"`` or ``"episode"``.
     :param copy_info_dict: Whether to store the info dicts and pass them to ``compute_reward()``.
     :param relabel_dones: Relabelled transitions are terminal where their new goal is reached (envs that end on success).
+    :param n_steps: Steps of each sample's return: up to ``n_steps`` rewards of its episode under the sample's goal
+        (relabelled or real), cut at the first terminal step and at the episode's end.
+    :param gamma: Discount of the n-step returns (QTOpt passes its own ``gamma``).
     """
 
     def __init__(
@@ -94,8 +98,14 @@ class HerHggReplayBuffer(HerReplayBuffer):
         goal_selection_strategy: GoalSelectionStrategy | str = "future",
         copy_info_dict: bool = False,
         relabel_dones: bool = False,
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ):
         problems = _space_problems(observation_space)
+        if not isinstance(n_steps, (int, np.integer)) or isinstance(n_steps, bool) or n_steps < 1:
+            problems.append(f"n_steps must be an integer >= 1, got {n_steps!r}")
+        if not 0.0 <= gamma <= 1.0:
+            problems.append(f"gamma must be in [0, 1], got {gamma!r}")
         if env is not None:
             problems += self._env_problems(env)
             problems += _episode_length_problems(env, buffer_size, n_envs)
@@ -119,6 +129,8 @@ class HerHggReplayBuffer(HerReplayBuffer):
         self.last_batch_offline_share: float | None = None
 
         self.relabel_dones = relabel_dones
+        self.n_steps = int(n_steps)
+        self.gamma = float(gamma)
 
         self._episode_listeners: list[EpisodeListener] = []
         # Index caches are valid while ``_version`` is unchanged (see ``invalidate_sampling_cache``).
@@ -149,6 +161,12 @@ class HerHggReplayBuffer(HerReplayBuffer):
         state["_episode_listeners"] = []
         state["_cache"] = {}
         return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # Buffers pickled before n-step returns existed (resumable checkpoints) sample one-step returns.
+        state.setdefault("n_steps", 1)
+        state.setdefault("gamma", 0.99)
+        super().__setstate__(state)
 
     def add_episode_listener(self, listener: EpisodeListener) -> None:
         """
@@ -317,7 +335,7 @@ class HerHggReplayBuffer(HerReplayBuffer):
         virtual_env_indices, real_env_indices = np.split(env_indices, [nb_virtual])
         real_data = self._get_real_samples(real_batch_indices, real_env_indices, env)
         virtual_data = self._get_virtual_samples(virtual_batch_indices, virtual_env_indices, env)
-        return GoalReplayBufferSamples(
+        samples = GoalReplayBufferSamples(
             observations={
                 key: th.cat((real_data.observations[key], virtual_data.observations[key])) for key in real_data.observations
             },
@@ -334,6 +352,67 @@ class HerHggReplayBuffer(HerReplayBuffer):
                     np.concatenate([real_env_indices, virtual_env_indices]),
                 )
             ),
+        )
+        if self.n_steps == 1:
+            return samples
+        return self._n_step_samples(
+            samples,
+            np.concatenate([real_batch_indices, virtual_batch_indices]),
+            np.concatenate([real_env_indices, virtual_env_indices]),
+            n_real=len(real_batch_indices),
+            env=env,
+        )
+
+    def _n_step_samples(
+        self,
+        samples: GoalReplayBufferSamples,
+        batch_indices: np.ndarray,
+        env_indices: np.ndarray,
+        n_real: int,
+        env: VecNormalize | None,
+    ) -> GoalReplayBufferSamples:
+        """
+        Replace each sample's reward, done and next observation by those of the next ``n_steps`` steps of its
+        episode under its own goal; ``discounts`` become ``gamma ** steps`` of the steps actually used.
+        """
+        if env is not None:
+            raise ValueError("n_steps > 1 scores relabelled goals on raw observations: it does not support VecNormalize")
+        batch_size, n = len(batch_indices), self.n_steps
+        goals = samples.observations["desired_goal"].cpu().numpy()
+        last = (self.ep_start[batch_indices, env_indices] + self.ep_length[batch_indices, env_indices] - 1) % self.buffer_size
+        in_episode = (last - batch_indices) % self.buffer_size + 1
+        offsets = np.minimum(np.arange(n)[None, :], in_episode[:, None] - 1)  # repeats the last row past the end
+        rows = (batch_indices[:, None] + offsets) % self.buffer_size
+        envs = np.broadcast_to(env_indices[:, None], rows.shape)
+        valid = np.arange(n)[None, :] < in_episode[:, None]
+
+        # Real samples keep their stored rewards and dones; relabelled ones are scored under their new goal.
+        rewards = self.rewards[rows, envs].astype(np.float32)
+        stored_dones = (self.dones[rows, envs] * (1 - self.timeouts[rows, envs])).astype(np.float32)
+        dones = stored_dones.copy()
+        if n_real < batch_size:
+            virtual_rows, virtual_envs = rows[n_real:].ravel(), envs[n_real:].ravel()
+            achieved = self.next_observations["achieved_goal"][virtual_rows, virtual_envs]
+            infos = copy.deepcopy(self.infos[virtual_rows, virtual_envs]) if self.copy_info_dict else [{}] * len(virtual_rows)
+            virtual_goals = np.repeat(goals[n_real:], n, axis=0).reshape(len(virtual_rows), *achieved.shape[1:])
+            scored = self.env.env_method("compute_reward", achieved, virtual_goals, infos, indices=[0])[0]  # type: ignore[union-attr]
+            rewards[n_real:] = np.asarray(scored, dtype=np.float32).reshape(-1, n)
+            if self.relabel_dones:
+                dones[n_real:] = (rewards[n_real:] >= 0).astype(np.float32)
+
+        terminal = (dones > 0) & valid
+        used = np.where(terminal.any(axis=1), terminal.argmax(axis=1), np.minimum(in_episode, n) - 1)
+        kept = np.arange(n)[None, :] <= used[:, None]
+        returns = (rewards * kept * self.gamma ** np.arange(n)[None, :]).sum(axis=1).astype(np.float32)
+        end_rows = rows[np.arange(batch_size), used]
+        next_obs = {key: obs[end_rows, env_indices] for key, obs in self.next_observations.items()}
+        next_obs["desired_goal"] = goals.reshape(next_obs["desired_goal"].shape).astype(next_obs["desired_goal"].dtype)
+        return samples._replace(
+            next_observations={key: self.to_torch(value) for key, value in next_obs.items()},
+            rewards=self.to_torch(returns.reshape(-1, 1)),
+            dones=self.to_torch(terminal[np.arange(batch_size), used].astype(np.float32).reshape(-1, 1)),
+            discounts=self.to_torch((self.gamma ** (used + 1.0)).astype(np.float32).reshape(-1, 1)),
+            next_actions=self.to_torch(self._next_actions(end_rows, env_indices)),
         )
 
     def _virtual_dones(self, virtual_data: Any, env: VecNormalize | None) -> th.Tensor:

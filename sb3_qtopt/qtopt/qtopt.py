@@ -138,7 +138,8 @@ class QTOpt(OffPolicyAlgorithm):
     :param replay_buffer_class: Replay buffer class (see the note on goal-conditioned environments).
     :param replay_buffer_kwargs: Keyword arguments for the replay buffer.
     :param optimize_memory_usage: Memory efficient replay buffer variant (see SB3's ``ReplayBuffer``).
-    :param n_steps: n-step returns (only with the default, non-dict buffer).
+    :param n_steps: n-step returns (SB3's ``NStepReplayBuffer`` for Box envs; ``HerHggReplayBuffer`` and its subclasses
+        get it with ``gamma`` through their keyword arguments).
     :param exploration_epsilon: Probability of a uniformly random action when acting stochastically.
     :param lagged_target_interval: Gradient steps between hard copies of the target into the lagged target.
     :param loss: TD loss, ``"huber"`` or ``"mse"``.
@@ -281,6 +282,8 @@ class QTOpt(OffPolicyAlgorithm):
         if self.replay_buffer_class is None and self.env is not None and self._is_goal_env():
             self.replay_buffer_class = HerHggReplayBuffer
             self.replay_buffer_kwargs = {"n_sampled_goal": 4, "goal_selection_strategy": "future", **self.replay_buffer_kwargs}
+        if self._buffer_takes_n_steps():
+            self._forward_n_steps()
 
         if _init_setup_model:
             self._setup_model()
@@ -306,8 +309,27 @@ class QTOpt(OffPolicyAlgorithm):
         space = self.observation_space
         return isinstance(space, spaces.Dict) and set(GOAL_KEYS) <= set(space.spaces)
 
+    def _buffer_takes_n_steps(self) -> bool:
+        buffer_class = self.replay_buffer_class
+        return isinstance(buffer_class, type) and issubclass(buffer_class, HerHggReplayBuffer)
+
+    def _forward_n_steps(self) -> None:
+        # One home per setting: the goal buffer builds its n-step returns with QTOpt's n_steps and gamma. SB3's own
+        # way for custom buffers, replay_buffer_kwargs=dict(n_steps=...), is accepted too.
+        kwargs = self.replay_buffer_kwargs
+        if self.n_steps > 1 and kwargs.setdefault("n_steps", self.n_steps) != self.n_steps:
+            raise ValueError(f"replay_buffer_kwargs['n_steps']={kwargs['n_steps']!r} differs from n_steps={self.n_steps!r}")
+        self.n_steps = kwargs.get("n_steps", 1)
+        if "gamma" in kwargs and kwargs["gamma"] != self.gamma:
+            raise ValueError(f"replay_buffer_kwargs['gamma']={kwargs['gamma']!r} differs from gamma={self.gamma!r}")
+        if self.n_steps > 1:
+            kwargs["gamma"] = self.gamma
+
     def _setup_model(self) -> None:
-        super()._setup_model()
+        with warnings.catch_warnings():
+            if self._buffer_takes_n_steps():  # SB3 warns that custom buffers ignore n_steps; ours takes it
+                warnings.filterwarnings("ignore", message=r"`n_steps=\d+` is ignored")
+            super()._setup_model()
         self.critic = self.policy.critic
         self.critic_target = self.policy.critic_target
         self.critic_lagged = self.policy.critic_lagged
