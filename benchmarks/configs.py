@@ -217,6 +217,21 @@ EXPERIMENTS: dict[str, Experiment] = {
         {**V8_MODEL_KWARGS, "n_steps": 3},
         "v8 with 3-step returns (relabelled goals scored at every step of the window)",
     ),
+    # The two levers that moved PickAndPlace, together: v8's acting search and v6's 2 gradient steps per env step.
+    "pickplace_v10_utd2_acting_cem": relabelled(
+        PICK,
+        BUDGET,
+        {**V8_MODEL_KWARGS, "gradient_steps": 2},
+        "v8 with 2 gradient steps per env step, through distributed.learn (1 collector + 1 updater)",
+        distributed=dict(n_collectors=1, n_bellman_updaters=1),
+    ),
+    "push_v6_utd2_distributed": relabelled(
+        PUSH,
+        BUDGET,
+        {**V3_MODEL_KWARGS, "gradient_steps": 2},
+        "Push with the v3 recipe and 2 gradient steps per env step, through distributed.learn",
+        distributed=dict(n_collectors=1, n_bellman_updaters=1),
+    ),
     "push_v3_relabel_mean_heads": relabelled(PUSH, BUDGET, V3_MODEL_KWARGS, "Push with the v3 recipe"),
     # Issue 12's headline: the v3 recipe through distributed.learn, against its synchronous runs above.
     "pickplace_v3_distributed": relabelled(
