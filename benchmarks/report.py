@@ -54,11 +54,13 @@ GROUPS = {
         "pickplace_v6_utd2_distributed",
         "pickplace_v7_symmetric",
         "pickplace_v8_acting_cem",
+        "pickplace_v9_n_step3",
+        "pickplace_v10_utd2_acting_cem",
     ],
     # Issue 16: gymnasium-robotics Fetch tasks, the paper's full method against TQC + HER.
     "headline_fetch_pickplace": ["fetch_pickplace_full_her", "fetch_pickplace_full_hgg", "fetch_pickplace_tqc_her"],
     "headline_fetch_push": ["fetch_push_full_her", "fetch_push_tqc_her"],
-    "push_candidates": ["push_full_her", "push_v3_relabel_mean_heads", "push_tqc_her"],
+    "push_candidates": ["push_full_her", "push_v3_relabel_mean_heads", "push_v6_utd2_distributed", "push_tqc_her"],
     "pickplace_300k": ["pickplace_v3_300k", "pickplace_normal_her"],
     # Issue 12: the same recipe through distributed.learn (1 collector + 1 updater) and through model.learn.
     "pickplace_distributed": ["pickplace_v3_distributed", "pickplace_v3_relabel_mean_heads"],
@@ -103,10 +105,13 @@ ABLATIONS = [
     ("relabel_dones + act on the mean of the Q-heads", "pickplace_v3_relabel_mean_heads", "pickplace_normal_her"),
     ("v3 + learning rate 1e-3 -> 1e-4 linearly", "pickplace_v4_lr_decay", "pickplace_v3_relabel_mean_heads"),
     ("v3 + observation/goal normalisation", "pickplace_v5_obs_norm", "pickplace_v3_relabel_mean_heads"),
-    ("v3 + 2 gradient steps per env step (distributed)", "pickplace_v6_utd2_distributed", "pickplace_v3_relabel_mean_heads"),
+    ("v3 + 2 gradient steps per env step (both distributed)", "pickplace_v6_utd2_distributed", "pickplace_v3_distributed"),
     ("v3 + half of each batch offline (symmetric sampling)", "pickplace_v7_symmetric", "pickplace_v3_relabel_mean_heads"),
     ("v3 acting with a wider CEM (256 x 10 x 3)", "pickplace_v8_acting_cem", "pickplace_v3_relabel_mean_heads"),
+    ("v8 + 3-step returns", "pickplace_v9_n_step3", "pickplace_v8_acting_cem"),
+    ("v8 + 2 gradient steps per env step (distributed)", "pickplace_v10_utd2_acting_cem", "pickplace_v8_acting_cem"),
     ("Push: v3 recipe against the paper's recipe", "push_v3_relabel_mean_heads", "push_full_her"),
+    ("Push: v3 + 2 gradient steps per env step (distributed)", "push_v6_utd2_distributed", "push_v3_relabel_mean_heads"),
 ]
 # Success rate the brief asks the headline runs to reach.
 TARGET_SUCCESS = 0.8
