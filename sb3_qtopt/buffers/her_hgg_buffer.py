@@ -388,8 +388,7 @@ class HerHggReplayBuffer(HerReplayBuffer):
 
         # Real samples keep their stored rewards and dones; relabelled ones are scored under their new goal.
         rewards = self.rewards[rows, envs].astype(np.float32)
-        stored_dones = (self.dones[rows, envs] * (1 - self.timeouts[rows, envs])).astype(np.float32)
-        dones = stored_dones.copy()
+        dones = (self.dones[rows, envs] * (1 - self.timeouts[rows, envs])).astype(np.float32)
         if n_real < batch_size:
             virtual_rows, virtual_envs = rows[n_real:].ravel(), envs[n_real:].ravel()
             achieved = self.next_observations["achieved_goal"][virtual_rows, virtual_envs]
