@@ -125,6 +125,25 @@ def relabelled(env_id: str, budget: int, model_kwargs: dict[str, Any], descripti
     )
 
 
+def utd2_distributed(env_id: str, model_kwargs: dict[str, Any], description: str) -> "Experiment":
+    """
+    A :func:`relabelled` configuration with 2 gradient steps per env step, trained through ``distributed.learn``
+    (1 collector + 1 Bellman updater), so that it costs about the wall time of a synchronous run on one core.
+
+    :param env_id: Environment id.
+    :param model_kwargs: Extra keyword arguments of QTOpt (``gradient_steps`` is set to 2).
+    :param description: What the configuration stands for.
+    :return: The configuration.
+    """
+    return relabelled(
+        env_id,
+        BUDGET,
+        {**model_kwargs, "gradient_steps": 2},
+        description,
+        distributed=dict(n_collectors=1, n_bellman_updaters=1),
+    )
+
+
 PICK = "PandaPickAndPlace-v3"
 PUSH = "PandaPush-v3"
 FETCH_PICK = "FetchPickAndPlace-v4"
@@ -184,12 +203,8 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     # Twice the gradient steps per env step; through distributed.learn (1 collector + 1 updater) its wall time on
     # 2 cores is about a synchronous v3 run's on one (docs/distributed.md, run 8: 2.1x the env steps/s).
-    "pickplace_v6_utd2_distributed": relabelled(
-        PICK,
-        BUDGET,
-        {**V3_MODEL_KWARGS, "gradient_steps": 2},
-        "v3 with 2 gradient steps per env step, through distributed.learn (1 collector + 1 updater)",
-        distributed=dict(n_collectors=1, n_bellman_updaters=1),
+    "pickplace_v6_utd2_distributed": utd2_distributed(
+        PICK, V3_MODEL_KWARGS, "v3 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
     ),
     # RLPD's symmetric sampling (Ball et al., 2023): half of every batch from the offline data, all run long (the
     # normal buffer's share falls from 100% to 20% as online data comes in). No energy prioritisation, no retirement.
@@ -218,19 +233,11 @@ EXPERIMENTS: dict[str, Experiment] = {
         "v8 with 3-step returns (relabelled goals scored at every step of the window)",
     ),
     # The two levers that moved PickAndPlace, together: v8's acting search and v6's 2 gradient steps per env step.
-    "pickplace_v10_utd2_acting_cem": relabelled(
-        PICK,
-        BUDGET,
-        {**V8_MODEL_KWARGS, "gradient_steps": 2},
-        "v8 with 2 gradient steps per env step, through distributed.learn (1 collector + 1 updater)",
-        distributed=dict(n_collectors=1, n_bellman_updaters=1),
+    "pickplace_v10_utd2_acting_cem": utd2_distributed(
+        PICK, V8_MODEL_KWARGS, "v8 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
     ),
-    "push_v6_utd2_distributed": relabelled(
-        PUSH,
-        BUDGET,
-        {**V3_MODEL_KWARGS, "gradient_steps": 2},
-        "Push with the v3 recipe and 2 gradient steps per env step, through distributed.learn",
-        distributed=dict(n_collectors=1, n_bellman_updaters=1),
+    "push_v6_utd2_distributed": utd2_distributed(
+        PUSH, V3_MODEL_KWARGS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
     ),
     "push_v3_relabel_mean_heads": relabelled(PUSH, BUDGET, V3_MODEL_KWARGS, "Push with the v3 recipe"),
     # Issue 12's headline: the v3 recipe through distributed.learn, against its synchronous runs above.
