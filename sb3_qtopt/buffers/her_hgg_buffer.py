@@ -379,8 +379,7 @@ class HerHggReplayBuffer(HerReplayBuffer):
             raise ValueError("n_steps > 1 scores relabelled goals on raw observations: it does not support VecNormalize")
         batch_size, n = len(batch_indices), self.n_steps
         goals = samples.observations["desired_goal"].cpu().numpy()
-        last = (self.ep_start[batch_indices, env_indices] + self.ep_length[batch_indices, env_indices] - 1) % self.buffer_size
-        in_episode = (last - batch_indices) % self.buffer_size + 1
+        in_episode = (self._episode_last_rows(batch_indices, env_indices) - batch_indices) % self.buffer_size + 1
         offsets = np.minimum(np.arange(n)[None, :], in_episode[:, None] - 1)  # repeats the last row past the end
         rows = (batch_indices[:, None] + offsets) % self.buffer_size
         envs = np.broadcast_to(env_indices[:, None], rows.shape)
@@ -424,9 +423,13 @@ class HerHggReplayBuffer(HerReplayBuffer):
 
     def _next_actions(self, batch_indices: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
         """Stored action of the following step of the same episode (the transition's own at episode ends)."""
-        last = (self.ep_start[batch_indices, env_indices] + self.ep_length[batch_indices, env_indices] - 1) % self.buffer_size
+        last = self._episode_last_rows(batch_indices, env_indices)
         following = np.where(batch_indices == last, batch_indices, (batch_indices + 1) % self.buffer_size)
         return self.actions[following, env_indices]
+
+    def _episode_last_rows(self, batch_indices: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        """Buffer row of the last step of each transition's episode."""
+        return (self.ep_start[batch_indices, env_indices] + self.ep_length[batch_indices, env_indices] - 1) % self.buffer_size
 
 
 def _space_problems(observation_space: spaces.Space) -> list[str]:
