@@ -236,6 +236,15 @@ EXPERIMENTS: dict[str, Experiment] = {
     "pickplace_v10_utd2_acting_cem": utd2_distributed(
         PICK, V8_MODEL_KWARGS, "v8 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
     ),
+    # Act on the mean Q of the online critic and its copy from 5k gradient steps before (a snapshot ensemble):
+    # trained v3/v8 models acted so on their two newest checkpoints gained 0.03-0.07 on PickAndPlace
+    # (benchmarks/acting_snapshots.py, README); here it acts so from the first snapshot on.
+    "pickplace_v11_acting_snapshots": relabelled(
+        PICK,
+        BUDGET,
+        {"policy_kwargs": {**V8_MODEL_KWARGS["policy_kwargs"], "acting_snapshots": 1, "acting_snapshot_interval": 5000}},
+        "v8 acting on the mean Q of the online critic and its snapshot from 5k gradient steps before",
+    ),
     "push_v6_utd2_distributed": utd2_distributed(
         PUSH, V3_MODEL_KWARGS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
     ),

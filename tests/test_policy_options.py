@@ -175,3 +175,82 @@ def test_set_acting_rejects_bad_values_and_changes_nothing():
         model.set_acting(cem_samples=0)
     assert model.policy.cem_config == config and model.policy.action_heads == heads
     assert model.policy_kwargs == {**TINY}
+
+
+def set_heads(critic: nn.Module, weights: list[list[float]]) -> None:
+    """Replace the critic's Q-heads with state-blind linear ones, ``Q_i(s, a) = weights[i] . a``."""
+    n_features = critic.features_extractor.features_dim
+    for index, head_weights in enumerate(weights):
+        head = action_linear_head(n_features, head_weights)
+        critic.q_networks[index] = head
+        critic.add_module(f"qf{index}", head)
+
+
+def test_acting_snapshots_are_averaged_with_the_online_critic_once_taken():
+    model = point_model(acting_snapshots=1, action_heads="mean")
+    set_heads(model.critic, [[-1.0, 0.0], [-1.0, 0.0]])  # the online critic wants a0 = -1
+    snapshot = model.policy.critic_snapshots.critics[0]
+    set_heads(snapshot, [[3.0, 0.0], [3.0, 0.0]])  # the snapshot slot wants +1, and outweighs it in the mean
+    obs = model.get_env().reset()
+    # No snapshot taken yet: the slot is not used
+    assert model.predict(obs, deterministic=True)[0][0, 0] < -0.8
+    model.policy.critic_snapshots.n_taken.fill_(1)
+    assert model.predict(obs, deterministic=True)[0][0, 0] > 0.8
+
+
+def test_acting_snapshots_follow_the_gradient_steps_and_survive_save_load(tmp_path):
+    model = point_model(acting_snapshots=2, acting_snapshot_interval=20)
+    model.learn(100)
+    model.train(gradient_steps=20 - model._n_updates % 20, batch_size=model.batch_size)
+    snapshots = model.policy.critic_snapshots
+    assert model._n_updates % 20 == 0 and int(snapshots.n_taken) == model._n_updates // 20 >= 3
+    newest = snapshots.critics[(int(snapshots.n_taken) - 1) % 2]
+    older = snapshots.critics[int(snapshots.n_taken) % 2]
+    critic_state = model.critic.state_dict()
+    assert all(th.equal(newest.state_dict()[name], tensor) for name, tensor in critic_state.items())
+    assert not all(th.equal(older.state_dict()[name], tensor) for name, tensor in critic_state.items())
+    assert not any(parameter.requires_grad for parameter in snapshots.parameters())
+
+    env = PointGoalEnv(episode_length=10)
+    observations = [env.reset(seed=seed)[0] for seed in range(8)]
+    actions = [model.predict(obs, deterministic=True)[0] for obs in observations]
+    model.save(tmp_path / "model")
+    loaded = QTOpt.load(tmp_path / "model", env=PointGoalEnv(episode_length=10))
+    assert loaded.policy.acting_snapshot_interval == 20
+    assert int(loaded.policy.critic_snapshots.n_taken) == int(snapshots.n_taken)
+    for obs, action in zip(observations, actions, strict=True):
+        np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], action)
+
+
+def test_collectors_policy_copy_acts_with_the_snapshots():
+    from sb3_qtopt.distributed.weights import PolicySpec, load_snapshot, policy_snapshot
+
+    model = point_model(acting_snapshots=1, acting_snapshot_interval=10)
+    model.learn(100)
+    assert int(model.policy.critic_snapshots.n_taken) >= 1
+    # A snapshot far from the online critic (random weights), so that acting without it differs
+    th.manual_seed(1)
+    with th.no_grad():
+        for parameter in model.policy.critic_snapshots.parameters():
+            parameter.normal_()
+    copy = PolicySpec.of(model.policy).build()
+    load_snapshot(copy, policy_snapshot(model))
+    without = PolicySpec.of(point_model().policy).build()
+    load_snapshot(without, {"critic": model.critic.state_dict()})
+    env = PointGoalEnv(episode_length=10)
+    differs = []
+    for seed in range(8):
+        obs, _ = env.reset(seed=seed)
+        action = model.predict(obs, deterministic=True)[0]
+        np.testing.assert_array_equal(copy.predict(obs, deterministic=True)[0], action)
+        differs.append(not np.array_equal(without.predict(obs, deterministic=True)[0], action))
+    assert any(differs)
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [(dict(acting_snapshots=-1), "acting_snapshots"), (dict(acting_snapshot_interval=0), "acting_snapshot_interval")],
+)
+def test_bad_acting_snapshot_settings_are_refused_by_name(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        point_model(**kwargs)

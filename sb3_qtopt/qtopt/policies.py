@@ -3,6 +3,7 @@
 import dataclasses
 import functools
 import warnings
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ from torch import nn
 from sb3_qtopt.common.checks import check_int
 from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize, q_values_of_action_samples
 from sb3_qtopt.qtopt.normalization import NormalizedExtractor
+from sb3_qtopt.qtopt.snapshots import CriticSnapshots
 
 
 def critic_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
@@ -113,6 +115,9 @@ class QTOptPolicy(BasePolicy):
     :param action_heads: Which online Q-heads the acting CEM maximises: ``"first"``, their ``"mean"`` or ``"min"``.
     :param normalize_observations: Normalise the critics' inputs (observation and goals) by their running mean and
         std, clipped to ``[-5, 5]``, as the HER reference code does.
+    :param acting_snapshots: Frozen earlier copies of the online critic whose Q-values the acting CEM averages with
+        the online critic's (0: act on the online critic alone).
+    :param acting_snapshot_interval: Gradient steps between two snapshots (the newest replaces the oldest).
     """
 
     critic: ContinuousCritic
@@ -144,6 +149,8 @@ class QTOptPolicy(BasePolicy):
         layer_norm: bool = False,
         action_heads: str = "first",
         normalize_observations: bool = False,
+        acting_snapshots: int = 0,
+        acting_snapshot_interval: int = 5000,
     ):
         super().__init__(
             observation_space,
@@ -174,6 +181,8 @@ class QTOptPolicy(BasePolicy):
             raise ValueError(f"action_heads must be one of {ACTION_HEADS}, got {action_heads!r}")
         self.action_heads = action_heads
         self.normalize_observations = normalize_observations
+        self.acting_snapshots = check_int("acting_snapshots", acting_snapshots, minimum=0)
+        self.acting_snapshot_interval = check_int("acting_snapshot_interval", acting_snapshot_interval, minimum=1)
         # Multi-dimensional boxes are searched flat, as SB3's critics and buffers store them.
         self.action_dim = int(np.prod(action_space.shape))
         self._build(lr_schedule)
@@ -186,6 +195,10 @@ class QTOptPolicy(BasePolicy):
         self.critic_lagged.load_state_dict(self.critic.state_dict())
         self.critic_target.set_training_mode(False)
         self.critic_lagged.set_training_mode(False)
+        # Only built when asked for: models saved without snapshots keep loading (strict state dicts)
+        self.critic_snapshots = (
+            CriticSnapshots([self.make_critic() for _ in range(self.acting_snapshots)]) if self.acting_snapshots else None
+        )
         self.critic.optimizer = self.optimizer_class(
             self.critic.parameters(),
             lr=lr_schedule(1),  # type: ignore[call-arg]
@@ -278,6 +291,8 @@ class QTOptPolicy(BasePolicy):
                 target_cem_bfloat16=self.target_bfloat16,
                 layer_norm=self.layer_norm,
                 action_heads=self.action_heads,
+                acting_snapshots=self.acting_snapshots,
+                acting_snapshot_interval=self.acting_snapshot_interval,
                 normalize_observations=self.normalize_observations,
                 lr_schedule=self._dummy_schedule,  # not needed to load the policy alone
                 optimizer_class=self.optimizer_class,
@@ -298,6 +313,7 @@ class QTOptPolicy(BasePolicy):
         bfloat16: bool = False,
         features: th.Tensor | None = None,
         heads: str | None = None,
+        extra_critics: Sequence[ContinuousCritic] = (),
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         Greedy action of ``critic``'s first Q-network, found by CEM for a batch of observations.
@@ -310,16 +326,21 @@ class QTOptPolicy(BasePolicy):
         :param bfloat16: Score the samples under bfloat16 autocast (scores are returned in float32).
         :param features: ``critic``'s features of ``obs`` if the caller already has them.
         :param heads: ``None`` scores with the first Q-network, ``"mean"``/``"min"`` combine all of them.
+        :param extra_critics: More critics scored with ``critic`` (their first Q-network, or all with ``heads``).
         :return: Actions in ``[-1, 1]`` ``(batch, action_dim)`` and their Q-values ``(batch,)``.
         """
         if features is None:
             features = critic.extract_features(obs, critic.features_extractor)
-        q_nets = critic.q_networks if heads else critic.q_networks[:1]
+        # Each critic's state features are extracted once, outside the CEM iterations
+        scored = [(critic, features)] + [
+            (extra, extra.extract_features(obs, extra.features_extractor)) for extra in extra_critics
+        ]
+        q_nets = [(q_net, f) for c, f in scored for q_net in (c.q_networks if heads else c.q_networks[:1])]
         device_type = features.device.type
 
         def score(actions: th.Tensor) -> th.Tensor:
             with th.autocast(device_type, dtype=th.bfloat16, enabled=bfloat16):
-                values = th.stack([q_values_of_action_samples(q_net, features, actions) for q_net in q_nets]).float()
+                values = th.stack([q_values_of_action_samples(q_net, f, actions) for q_net, f in q_nets]).float()
             return values.min(dim=0).values if heads == "min" else values.mean(dim=0)
 
         return cem_maximize(
@@ -337,8 +358,20 @@ class QTOptPolicy(BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         heads = None if self.action_heads == "first" else self.action_heads
-        actions, _ = self.cem_argmax(self.critic, observation, self.cem_config, deterministic=deterministic, heads=heads)
+        snapshots = self.critic_snapshots.active() if self.critic_snapshots is not None else []
+        actions, _ = self.cem_argmax(
+            self.critic, observation, self.cem_config, deterministic=deterministic, heads=heads, extra_critics=snapshots
+        )
         return actions
+
+    def update_acting_snapshots(self, n_updates: int) -> None:
+        """
+        Take a snapshot of the online critic every ``acting_snapshot_interval`` gradient steps (the algorithm calls it).
+
+        :param n_updates: Gradient steps done so far, this one included.
+        """
+        if self.critic_snapshots is not None and n_updates % self.acting_snapshot_interval == 0:
+            self.critic_snapshots.take(self.critic)
 
     @property
     def target_bfloat16(self) -> bool:
