@@ -178,8 +178,17 @@ def test_updater_keeps_its_heap_between_batches():
     _fill_buffer(model, 120)
     snapshot = ray.put(target_snapshot(model))
     batches = [ray.put(batch_to(model.replay_buffer.sample(256), "cpu", slim=True)) for _ in range(4)]
-    fixed = _faults_per_batch(BellmanUpdater, model, batches, snapshot)
-    default = _faults_per_batch(_default_heap_updater(), model, batches, snapshot)
+    # The fewest of two measurements each, interleaved: one run of the fixed actor beside a burst of other work
+    # once measured above half the default's (a CI machine is shared too).
+    default_class = _default_heap_updater()
+    measured = [
+        (
+            _faults_per_batch(BellmanUpdater, model, batches, snapshot),
+            _faults_per_batch(default_class, model, batches, snapshot),
+        )
+        for _ in range(2)
+    ]
+    fixed, default = (min(values) for values in zip(*measured, strict=True))
     print(f"minor page faults per batch: {fixed:.0f} with the fix, {default:.0f} without")
     assert fixed < default / 2, (fixed, default)
 
