@@ -94,16 +94,21 @@ def action_linear_head(n_features: int, weights: list[float]) -> nn.Sequential:
     return nn.Sequential(layer)
 
 
+def set_heads(critic: nn.Module, weights: list[list[float]]) -> None:
+    """Replace the critic's Q-heads with state-blind linear ones, ``Q_i(s, a) = weights[i] . a``."""
+    n_features = critic.features_extractor.features_dim
+    for index, head_weights in enumerate(weights):
+        head = action_linear_head(n_features, head_weights)
+        critic.q_networks[index] = head
+        critic.add_module(f"qf{index}", head)
+
+
 def test_action_heads_choose_which_heads_the_acting_cem_maximises():
     # Q0 = -a0, Q1 = 3 a0: "first" wants a0 = -1, the "mean" (a0) wants +1, the "min" (min(-a0, 3 a0)) wants 0.
     chosen = {}
     for action_heads in ("first", "mean", "min"):
         model = point_model(action_heads=action_heads)
-        n_features = model.critic.features_extractor.features_dim
-        heads = [action_linear_head(n_features, [-1.0, 0.0]), action_linear_head(n_features, [3.0, 0.0])]
-        for index, head in enumerate(heads):
-            model.critic.q_networks[index] = head
-            model.critic.add_module(f"qf{index}", head)
+        set_heads(model.critic, [[-1.0, 0.0], [3.0, 0.0]])
         chosen[action_heads] = model.predict(model.get_env().reset(), deterministic=True)[0][0, 0]
     assert chosen["first"] < -0.8 and chosen["mean"] > 0.8 and abs(chosen["min"]) < 0.3, chosen
 
@@ -177,15 +182,6 @@ def test_set_acting_rejects_bad_values_and_changes_nothing():
     assert model.policy_kwargs == {**TINY}
 
 
-def set_heads(critic: nn.Module, weights: list[list[float]]) -> None:
-    """Replace the critic's Q-heads with state-blind linear ones, ``Q_i(s, a) = weights[i] . a``."""
-    n_features = critic.features_extractor.features_dim
-    for index, head_weights in enumerate(weights):
-        head = action_linear_head(n_features, head_weights)
-        critic.q_networks[index] = head
-        critic.add_module(f"qf{index}", head)
-
-
 def test_acting_snapshots_are_averaged_with_the_online_critic_once_taken():
     model = point_model(acting_snapshots=1, action_heads="mean")
     set_heads(model.critic, [[-1.0, 0.0], [-1.0, 0.0]])  # the online critic wants a0 = -1
@@ -233,9 +229,10 @@ def test_collectors_policy_copy_acts_with_the_snapshots():
     with th.no_grad():
         for parameter in model.policy.critic_snapshots.parameters():
             parameter.normal_()
-    copy = PolicySpec.of(model.policy).build()
+    spec = PolicySpec.of(model.policy)
+    copy = spec.build()
     load_snapshot(copy, policy_snapshot(model))
-    without = PolicySpec.of(point_model().policy).build()
+    without = PolicySpec(spec.policy_class, {**spec.kwargs, "acting_snapshots": 0}).build()
     load_snapshot(without, {"critic": model.critic.state_dict()})
     env = PointGoalEnv(episode_length=10)
     differs = []
