@@ -166,11 +166,14 @@ class PandaPDController:
     def _pd(self, target: np.ndarray, obs: dict[str, np.ndarray], max_speed: np.ndarray | float | None = None) -> np.ndarray:
         """PD command towards ``target`` (shape ``(n_envs, 3)``), its norm capped at ``max_speed``."""
         ee_pos = obs["observation"][:, self.layout.ee_position]
-        ee_vel = obs["observation"][:, self.layout.ee_velocity]
-        command = self.kp * (target - ee_pos) - self.kd * ee_vel
+        command = self.kp * (target - ee_pos) - self.kd * self._ee_velocity(obs)
         cap = self.max_speed if max_speed is None else max_speed
         norm = np.linalg.norm(command, axis=1)
         return command * np.minimum(1.0, cap / np.maximum(norm, 1e-9))[:, None]
+
+    def _ee_velocity(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """End-effector velocity (m/s) of a batch, ``(n_envs, 3)``."""
+        return obs["observation"][:, self.layout.ee_velocity]
 
     @staticmethod
     def _set_phase(state: PDState, mask: np.ndarray, phase: int) -> None:

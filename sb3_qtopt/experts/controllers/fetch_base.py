@@ -35,14 +35,9 @@ class FetchPDController(PandaPDController):
         """Dimension of the action: always 4 (the finger command is ignored where the gripper is blocked)."""
         return 4
 
-    def _pd(self, target: np.ndarray, obs: dict[str, np.ndarray], max_speed: np.ndarray | float | None = None) -> np.ndarray:
-        """PD command towards ``target`` (shape ``(n_envs, 3)``), its norm capped at ``max_speed``."""
-        ee_pos = obs["observation"][:, self.layout.ee_position]
-        ee_vel = obs["observation"][:, self.layout.ee_velocity] / self.layout.step_duration
-        command = self.kp * (target - ee_pos) - self.kd * ee_vel
-        cap = self.max_speed if max_speed is None else max_speed
-        norm = np.linalg.norm(command, axis=1)
-        return command * np.minimum(1.0, cap / np.maximum(norm, 1e-9))[:, None]
+    def _ee_velocity(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """Grip velocity (m/s) of a batch: the observation's is per env step."""
+        return obs["observation"][:, self.layout.ee_velocity] / self.layout.step_duration
 
     @staticmethod
     def _with_fingers(translation: np.ndarray, fingers: np.ndarray | float = 0.0) -> np.ndarray:

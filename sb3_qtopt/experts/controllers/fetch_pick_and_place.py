@@ -4,11 +4,11 @@ import numpy as np
 
 from sb3_qtopt.experts.controllers.base import PDState
 from sb3_qtopt.experts.controllers.fetch_base import FetchPDController
+from sb3_qtopt.experts.controllers.grasp import GraspScript
 from sb3_qtopt.experts.controllers.layout import FetchObservationLayout
-from sb3_qtopt.experts.failures import FailureMode
 
 
-class FetchPickAndPlacePDController(FetchPDController):
+class FetchPickAndPlacePDController(FetchPDController, GraspScript):
     """
     PD controller for ``FetchPickAndPlace-v4``.
 
@@ -33,7 +33,6 @@ class FetchPickAndPlacePDController(FetchPDController):
 
     task = "PickAndPlace"
     layout = FetchObservationLayout(has_gripper=True, n_objects=1)
-    APPROACH, DESCEND, GRASP, CARRY, RELEASED = 0, 1, 2, 3, 4
 
     def __init__(
         self,
@@ -60,23 +59,8 @@ class FetchPickAndPlacePDController(FetchPDController):
         xy_err = np.linalg.norm(rel[:, :2], axis=1)
         z_err = np.abs(rel[:, 2])
         tolerance = self.position_tolerance
-        phase = state.phase  # updated in place by the transitions below
-        open_finger = state.failure == FailureMode.OPEN_FINGER
-
-        held = (xy_err < 2 * tolerance) & (z_err < 2 * tolerance)
-        slipped = (phase == self.CARRY) & ~held
-        self._set_phase(state, slipped & (state.failure == FailureMode.NONE), self.APPROACH)
-        # An injected failure whose object got away anyway ends like a release: no recovery
-        self._set_phase(state, slipped & (state.failure != FailureMode.NONE), self.RELEASED)
-        drop = (phase == self.CARRY) & (state.failure == FailureMode.DROP) & (state.phase_steps >= state.drop_after)
-        self._set_phase(state, drop, self.RELEASED)
-        grasped = (phase == self.GRASP) & (state.phase_steps >= self.grasp_steps)
-        self._set_phase(state, grasped & open_finger, self.RELEASED)
-        self._set_phase(state, grasped & ~open_finger, self.CARRY)
-        self._set_phase(state, (phase == self.DESCEND) & (xy_err < tolerance) & (z_err < tolerance), self.GRASP)
-        self._set_phase(state, (phase == self.DESCEND) & (xy_err > 2 * tolerance), self.APPROACH)
-        self._set_phase(state, (phase == self.APPROACH) & (xy_err < tolerance), self.DESCEND)
-        state.phase_steps += 1
+        self._advance_phases(state, xy_err, z_err, tolerance)
+        phase = state.phase
 
         target = obj.copy()
         approach = phase == self.APPROACH
@@ -96,7 +80,4 @@ class FetchPickAndPlacePDController(FetchPDController):
         # Stop while the fingers open, so that the object is let go of, not thrown on along the transport
         opening = released & (state.phase_steps <= self.grasp_steps)
         target[opening] = ee[opening]
-        fingers = np.ones(len(phase))
-        fingers[(phase == self.GRASP) | carry] = -1.0
-        fingers[(phase == self.GRASP) & open_finger] = 1.0
-        return self._with_fingers(self._pd(target, obs), fingers)
+        return self._with_fingers(self._pd(target, obs), self._finger_commands(state))

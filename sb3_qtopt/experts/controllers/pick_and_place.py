@@ -2,12 +2,12 @@
 
 import numpy as np
 
-from sb3_qtopt.experts.controllers.base import PandaPDController, PDState
+from sb3_qtopt.experts.controllers.base import PDState
+from sb3_qtopt.experts.controllers.grasp import GraspScript
 from sb3_qtopt.experts.controllers.layout import ObservationLayout
-from sb3_qtopt.experts.failures import FailureMode
 
 
-class PickAndPlacePDController(PandaPDController):
+class PickAndPlacePDController(GraspScript):
     """
     PD controller for ``PandaPickAndPlace-v3``.
 
@@ -29,7 +29,6 @@ class PickAndPlacePDController(PandaPDController):
 
     task = "PickAndPlace"
     layout = ObservationLayout(has_gripper=True, n_objects=1)
-    APPROACH, DESCEND, GRASP, CARRY, RELEASED = 0, 1, 2, 3, 4
 
     def __init__(
         self,
@@ -49,30 +48,12 @@ class PickAndPlacePDController(PandaPDController):
         goal = obs["desired_goal"]
         xy_err = np.linalg.norm(ee[:, :2] - obj[:, :2], axis=1)
         z_err = np.abs(ee[:, 2] - obj[:, 2])
-        phase = state.phase  # updated in place by the transitions below
-        open_finger = state.failure == FailureMode.OPEN_FINGER
-
-        held = (xy_err < 0.02) & (z_err < 0.02)
-        slipped = (phase == self.CARRY) & ~held
-        self._set_phase(state, slipped & (state.failure == FailureMode.NONE), self.APPROACH)
-        # An injected failure whose object got away anyway ends like a release: no recovery
-        self._set_phase(state, slipped & (state.failure != FailureMode.NONE), self.RELEASED)
-        drop = (phase == self.CARRY) & (state.failure == FailureMode.DROP) & (state.phase_steps >= state.drop_after)
-        self._set_phase(state, drop, self.RELEASED)
-        grasped = (phase == self.GRASP) & (state.phase_steps >= self.grasp_steps)
-        self._set_phase(state, grasped & open_finger, self.RELEASED)
-        self._set_phase(state, grasped & ~open_finger, self.CARRY)
-        self._set_phase(state, (phase == self.DESCEND) & (xy_err < 0.01) & (z_err < 0.01), self.GRASP)
-        self._set_phase(state, (phase == self.DESCEND) & (xy_err > 0.02), self.APPROACH)
-        self._set_phase(state, (phase == self.APPROACH) & (xy_err < 0.01), self.DESCEND)
-        state.phase_steps += 1
+        self._advance_phases(state, xy_err, z_err, tolerance=0.01)
+        phase = state.phase
 
         target = obj.copy()
         approach = phase == self.APPROACH
         target[approach, 2] += self.approach_height
         to_goal = (phase == self.CARRY) | (phase == self.RELEASED)
         target[to_goal] = goal[to_goal]
-        fingers = np.ones(len(phase))
-        fingers[(phase == self.GRASP) | (phase == self.CARRY)] = -1.0
-        fingers[(phase == self.GRASP) & open_finger] = 1.0
-        return np.concatenate([self._pd(target, obs), fingers[:, None]], axis=1)
+        return np.concatenate([self._pd(target, obs), self._finger_commands(state)[:, None]], axis=1)
