@@ -25,7 +25,6 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
 
-    import panda_gym  # noqa: F401
     import torch as th
     from configs import eval_seed, load_trained, parse_search
 

@@ -373,6 +373,7 @@ def load_trained(path: str, env_id: str) -> QTOpt:
     :param env_id: Its environment id (SB3 needs an env to load a model whose replay buffer is a HerReplayBuffer).
     :return: The model, on the CPU.
     """
+    ensure_env_registered(env_id)  # panda-gym or gymnasium-robotics
     return QTOpt.load(path, env=make_vec_env(env_id, n_envs=1), device="cpu")
 
 
