@@ -245,6 +245,21 @@ EXPERIMENTS: dict[str, Experiment] = {
         {"policy_kwargs": {**V8_MODEL_KWARGS["policy_kwargs"], "acting_snapshots": 1, "acting_snapshot_interval": 5000}},
         "v8 acting on the mean Q of the online critic and its snapshot from 5k gradient steps before",
     ),
+    # The same snapshot, for deterministic actions only (evaluation): what the trained models were measured with;
+    # data collection acts on the online critic as in v8.
+    "pickplace_v12_eval_snapshots": relabelled(
+        PICK,
+        BUDGET,
+        {
+            "policy_kwargs": {
+                **V8_MODEL_KWARGS["policy_kwargs"],
+                "acting_snapshots": 1,
+                "acting_snapshot_interval": 5000,
+                "explore_with_snapshots": False,
+            }
+        },
+        "v8 evaluated on the mean Q of the online critic and its snapshot from 5k gradient steps before",
+    ),
     "push_v6_utd2_distributed": utd2_distributed(
         PUSH, V3_MODEL_KWARGS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
     ),

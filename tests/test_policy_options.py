@@ -1,4 +1,4 @@
-"""The critic options of QTOptPolicy: layer_norm, action_heads, normalize_observations."""
+"""The critic options of QTOptPolicy: layer_norm, action_heads, normalize_observations, acting snapshots."""
 
 import warnings
 
@@ -194,6 +194,19 @@ def test_acting_snapshots_are_averaged_with_the_online_critic_once_taken():
     assert model.predict(obs, deterministic=True)[0][0, 0] > 0.8
 
 
+def test_snapshots_can_be_kept_to_deterministic_actions(tmp_path):
+    point_model(acting_snapshots=1, action_heads="mean", explore_with_snapshots=False).save(tmp_path / "model")
+    model = QTOpt.load(tmp_path / "model", env=PointGoalEnv(episode_length=10))
+    assert model.policy.explore_with_snapshots is False
+    model.exploration_epsilon = 0.0  # exploratory actions are then the CEM's own, with fresh noise
+    set_heads(model.critic, [[-1.0, 0.0], [-1.0, 0.0]])
+    set_heads(model.policy.critic_snapshots.critics[0], [[3.0, 0.0], [3.0, 0.0]])
+    model.policy.critic_snapshots.n_taken.fill_(1)
+    obs = model.get_env().reset()
+    assert model.predict(obs, deterministic=True)[0][0, 0] > 0.8  # evaluation: the snapshot outweighs the critic
+    assert model.predict(obs, deterministic=False)[0][0, 0] < -0.8  # collection: the online critic alone
+
+
 def test_acting_snapshots_follow_the_gradient_steps_and_survive_save_load(tmp_path):
     model = point_model(acting_snapshots=2, acting_snapshot_interval=20)
     model.learn(100)
@@ -246,8 +259,14 @@ def test_collectors_policy_copy_acts_with_the_snapshots():
 
 @pytest.mark.parametrize(
     "kwargs, name",
-    [(dict(acting_snapshots=-1), "acting_snapshots"), (dict(acting_snapshot_interval=0), "acting_snapshot_interval")],
+    [
+        (dict(acting_snapshots=-1), "acting_snapshots"),
+        (dict(acting_snapshot_interval=0), "acting_snapshot_interval"),
+        (dict(explore_with_snapshots="no"), "explore_with_snapshots"),
+        (dict(layer_norm=1), "layer_norm"),
+        (dict(normalize_observations="yes"), "normalize_observations"),
+    ],
 )
-def test_bad_acting_snapshot_settings_are_refused_by_name(kwargs, name):
-    with pytest.raises(ValueError, match=name):
+def test_bad_policy_settings_are_refused_by_name(kwargs, name):
+    with pytest.raises((ValueError, TypeError), match=name):
         point_model(**kwargs)

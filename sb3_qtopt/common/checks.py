@@ -21,6 +21,17 @@ def check_int(name: str, value: Any, minimum: int | None = None) -> int:
     return int(value)
 
 
+def check_bool(name: str, value: Any) -> bool:
+    """
+    :param name: Argument name, for the error message.
+    :param value: The value given.
+    :return: ``value`` as a ``bool`` (a NumPy bool is accepted, a string or a number is not).
+    """
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {value!r} ({type(value).__name__})")
+    return bool(value)
+
+
 def check_float(name: str, value: Any, low: float | None = None, high: float | None = None, low_open: bool = False) -> float:
     """
     :param name: Argument name, for the error message.

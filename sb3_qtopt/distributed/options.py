@@ -7,7 +7,7 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.type_aliases import TrainFrequencyUnit
 
-from sb3_qtopt.common.checks import check_float, check_int
+from sb3_qtopt.common.checks import check_bool, check_float, check_int
 
 
 @dataclass
@@ -69,8 +69,7 @@ class DistributedOptions:
         check_int("policy_sync_interval", self.policy_sync_interval, minimum=1)
         check_int("target_sync_interval", self.target_sync_interval, minimum=1)
         check_int("batches_in_flight", self.batches_in_flight, minimum=1)
-        if not isinstance(self.label_while_waiting, bool):
-            raise TypeError(f"label_while_waiting must be True or False, got {self.label_while_waiting!r}")
+        check_bool("label_while_waiting", self.label_while_waiting)
         check_float("actor_num_cpus", self.actor_num_cpus, low=0.0)
         check_int("max_restarts", self.max_restarts, minimum=-1)
         check_int("max_task_retries", self.max_task_retries, minimum=-1)

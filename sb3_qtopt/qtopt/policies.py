@@ -19,7 +19,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_qtopt.common.checks import check_int
+from sb3_qtopt.common.checks import check_bool, check_int
 from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize, q_values_of_action_samples
 from sb3_qtopt.qtopt.normalization import NormalizedExtractor
 from sb3_qtopt.qtopt.snapshots import CriticSnapshots
@@ -118,6 +118,8 @@ class QTOptPolicy(BasePolicy):
     :param acting_snapshots: Frozen earlier copies of the online critic whose Q-values the acting CEM averages with
         the online critic's (0: act on the online critic alone).
     :param acting_snapshot_interval: Gradient steps between two snapshots (the newest replaces the oldest).
+    :param explore_with_snapshots: Whether exploratory actions (data collection) act on the snapshots too; ``False``:
+        only deterministic ones (evaluation, deployment) do.
     """
 
     critic: ContinuousCritic
@@ -151,6 +153,7 @@ class QTOptPolicy(BasePolicy):
         normalize_observations: bool = False,
         acting_snapshots: int = 0,
         acting_snapshot_interval: int = 5000,
+        explore_with_snapshots: bool = True,
     ):
         super().__init__(
             observation_space,
@@ -176,13 +179,14 @@ class QTOptPolicy(BasePolicy):
         )
         self.target_cem_bfloat16 = target_cem_bfloat16
         self._warned_slow_bfloat16 = False
-        self.layer_norm = layer_norm
+        self.layer_norm = check_bool("layer_norm", layer_norm)
         if action_heads not in ACTION_HEADS:
             raise ValueError(f"action_heads must be one of {ACTION_HEADS}, got {action_heads!r}")
         self.action_heads = action_heads
-        self.normalize_observations = normalize_observations
+        self.normalize_observations = check_bool("normalize_observations", normalize_observations)
         self.acting_snapshots = check_int("acting_snapshots", acting_snapshots, minimum=0)
         self.acting_snapshot_interval = check_int("acting_snapshot_interval", acting_snapshot_interval, minimum=1)
+        self.explore_with_snapshots = check_bool("explore_with_snapshots", explore_with_snapshots)
         # Multi-dimensional boxes are searched flat, as SB3's critics and buffers store them.
         self.action_dim = int(np.prod(action_space.shape))
         self._build(lr_schedule)
@@ -293,6 +297,7 @@ class QTOptPolicy(BasePolicy):
                 action_heads=self.action_heads,
                 acting_snapshots=self.acting_snapshots,
                 acting_snapshot_interval=self.acting_snapshot_interval,
+                explore_with_snapshots=self.explore_with_snapshots,
                 normalize_observations=self.normalize_observations,
                 lr_schedule=self._dummy_schedule,  # not needed to load the policy alone
                 optimizer_class=self.optimizer_class,
@@ -358,7 +363,8 @@ class QTOptPolicy(BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         heads = None if self.action_heads == "first" else self.action_heads
-        snapshots = self.critic_snapshots.active() if self.critic_snapshots is not None else []
+        use_snapshots = self.critic_snapshots is not None and (deterministic or self.explore_with_snapshots)
+        snapshots = self.critic_snapshots.active() if use_snapshots else []
         actions, _ = self.cem_argmax(
             self.critic, observation, self.cem_config, deterministic=deterministic, heads=heads, extra_critics=snapshots
         )
