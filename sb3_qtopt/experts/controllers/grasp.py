@@ -11,9 +11,9 @@ class GraspScript(PandaPDController):
     Phase transitions of a single-object pick-and-place script, shared by the panda-gym and Fetch controllers.
 
     Phases: 0 move above the object with open fingers, 1 descend around it, 2 close the fingers, 3 carry the object
-    to the goal, 4 released (an injected failure, or a grasp lost on purpose). A grasp that slips during the
-    transport restarts the script unless a failure was injected; a subclass sets ``grasp_steps`` and computes the
-    targets of each phase.
+    to the goal, 4 released (after an injected failure: an open-finger grasp, a drop, or an object that got away).
+    A grasp that slips during the transport restarts the script unless a failure was injected; a subclass sets
+    ``grasp_steps`` and computes the targets of each phase.
     """
 
     APPROACH, DESCEND, GRASP, CARRY, RELEASED = 0, 1, 2, 3, 4
