@@ -91,6 +91,13 @@ V8_MODEL_KWARGS: dict[str, Any] = dict(
     policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", cem_samples=256, cem_elites=10, cem_iterations=3)
 )
 
+# v8 with one acting snapshot of the online critic, taken every 5k gradient steps.
+V11_POLICY_KWARGS: dict[str, Any] = {
+    **V8_MODEL_KWARGS["policy_kwargs"],
+    "acting_snapshots": 1,
+    "acting_snapshot_interval": 5000,
+}
+
 
 def linear_decay(start: float, end: float) -> Callable[[float], float]:
     """
@@ -242,7 +249,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "pickplace_v11_acting_snapshots": relabelled(
         PICK,
         BUDGET,
-        {"policy_kwargs": {**V8_MODEL_KWARGS["policy_kwargs"], "acting_snapshots": 1, "acting_snapshot_interval": 5000}},
+        {"policy_kwargs": V11_POLICY_KWARGS},
         "v8 acting on the mean Q of the online critic and its snapshot from 5k gradient steps before",
     ),
     # The same snapshot, for deterministic actions only (evaluation): what the trained models were measured with;
@@ -250,14 +257,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "pickplace_v12_eval_snapshots": relabelled(
         PICK,
         BUDGET,
-        {
-            "policy_kwargs": {
-                **V8_MODEL_KWARGS["policy_kwargs"],
-                "acting_snapshots": 1,
-                "acting_snapshot_interval": 5000,
-                "explore_with_snapshots": False,
-            }
-        },
+        {"policy_kwargs": {**V11_POLICY_KWARGS, "explore_with_snapshots": False}},
         "v8 evaluated on the mean Q of the online critic and its snapshot from 5k gradient steps before",
     ),
     "push_v6_utd2_distributed": utd2_distributed(
