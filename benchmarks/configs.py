@@ -260,6 +260,15 @@ EXPERIMENTS: dict[str, Experiment] = {
         {"policy_kwargs": {**V11_POLICY_KWARGS, "explore_with_snapshots": False}},
         "v8 evaluated on the mean Q of the online critic and its snapshot from 5k gradient steps before",
     ),
+    # A wider target search: on trained critics the 16 x 4 x 1 search falls short of the converged TD target, most
+    # with the grip at the object (benchmarks/target_cem.py, README); 32 x 4 x 2 closes about half of that gap and
+    # scores 65 actions per next state instead of 17.
+    "pickplace_v13_target_cem": relabelled(
+        PICK,
+        BUDGET,
+        {"policy_kwargs": {**V8_MODEL_KWARGS["policy_kwargs"], "target_cem_samples": 32, "target_cem_iterations": 2}},
+        "v8 with a wider target search (32 samples, 4 elites, 2 iterations instead of 16 / 4 / 1)",
+    ),
     "push_v6_utd2_distributed": utd2_distributed(
         PUSH, V3_MODEL_KWARGS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
     ),
