@@ -10,7 +10,8 @@ where it stopped; finished runs (a ``<seed>.done`` file) are skipped.
 Crash safety: every file is written atomically (temporary file, fsync, rename), ``state.json`` last, so a
 checkpoint without it is incomplete. The last two checkpoints are kept: a damaged newest one is removed
 with a warning and the run resumes from the previous one. The CSV is rewritten from the checkpoint's
-rows, so it holds exactly the evaluations of the checkpoint a run resumes from. One process at a time may
+rows, so it holds exactly the evaluations of the checkpoint a run resumes from; a run with no checkpoint left
+starts over and keeps the CSV it had as ``<seed>.csv.started-over``. One process at a time may
 write a run (a lock in its checkpoint folder), and a ``--single`` child ends when its parent ends.
 ``QTOPT_RESULTS`` and ``QTOPT_CHECKPOINTS`` move the result and checkpoint folders.
 
@@ -306,6 +307,26 @@ def adopt_legacy_checkpoint(run_folder: Path, csv_path: Path) -> None:
     legacy_state.unlink()
 
 
+def set_aside_rows_of_lost_run(csv_path: Path) -> Path | None:
+    """
+    Keep the CSV of a run that has no checkpoint left to resume (e.g. a new checkout or machine), instead of the
+    fresh run overwriting it: its rows are the only record of how far that run got.
+
+    :param csv_path: The run's CSV.
+    :return: Where its rows now are (``<seed>.csv.started-over[-N]``, which the report does not read), or ``None`` if
+        it held no evaluation.
+    """
+    if not csv_path.is_file() or len(csv_path.read_text().splitlines()) < 2:
+        return None
+    kept = csv_path.with_name(f"{csv_path.name}.started-over")
+    number = 1
+    while kept.exists():
+        number += 1
+        kept = csv_path.with_name(f"{csv_path.name}.started-over-{number}")
+    os.replace(csv_path, kept)
+    return kept
+
+
 def remove_stale_files(run_folder: Path, results_folder: Path) -> None:
     """
     :param run_folder: The run's checkpoint folder.
@@ -353,6 +374,12 @@ def run_one(config: str, seed: int, eval_episodes: int) -> None:
         state.pop("files", None)
         # The offline data is in the restored buffer; HGG continues from the state saved with the model.
         callbacks = [callback for callback in callbacks if isinstance(callback, HGGCallback)]
+    elif (kept := set_aside_rows_of_lost_run(csv_path)) is not None:
+        print(
+            f"[{config} seed {seed}] no checkpoint to resume in {run_folder}: the run starts over; "
+            f"the rows it had reached are kept in {kept}",
+            flush=True,
+        )
     rows: list[dict[str, Any]] = state["rows"]
     write_csv(csv_path, rows)
 

@@ -20,6 +20,7 @@ RUN = BENCHMARKS / "run.py"
 CONFIG = "test_tiny_reach"
 EVALUATIONS = [0, 100, 200, 300, 400, 500]
 HANG_MARKER = "test hook: hanging in the write of "
+FIELDS = ["env_steps", "online_steps", "wall_s", "success_rate", "offline_fraction"]
 
 
 def _module(name: str) -> ModuleType:
@@ -117,6 +118,24 @@ def test_kill_in_checkpoint_write_resumes_from_previous_checkpoint(env, tmp_path
     run = report.read_csvs(CONFIG)[0]
     assert run["online_steps"].tolist() == EVALUATIONS
     assert (run["env_steps"][1:] > run["env_steps"][:-1]).all()
+
+
+def test_run_without_checkpoint_keeps_the_rows_it_had_reached(env, tmp_path, monkeypatch):
+    # What a new checkout finds: the CSV of a run whose checkpoints stayed on another machine.
+    results = tmp_path / "results" / CONFIG
+    results.mkdir(parents=True)
+    lost = ",".join(FIELDS) + "\n0,0,0.1,0.0,\n100,100,9.9,0.75,\n"
+    (results / "0.csv").write_text(lost)
+
+    finished = _run(env, "--single", CONFIG, "0")
+    assert finished.returncode == 0, finished.stderr
+    assert f"the rows it had reached are kept in {results / '0.csv.started-over'}" in finished.stdout
+    assert (results / "0.csv.started-over").read_text() == lost
+    assert _online_steps(results / "0.csv") == EVALUATIONS
+
+    report = _module("report")
+    monkeypatch.setattr(report, "RESULTS", tmp_path / "results")
+    assert {seed: run["online_steps"].tolist() for seed, run in report.read_csvs(CONFIG).items()} == {0: EVALUATIONS}
 
 
 @pytest.mark.slow
