@@ -20,7 +20,6 @@ RUN = BENCHMARKS / "run.py"
 CONFIG = "test_tiny_reach"
 EVALUATIONS = [0, 100, 200, 300, 400, 500]
 HANG_MARKER = "test hook: hanging in the write of "
-FIELDS = ["env_steps", "online_steps", "wall_s", "success_rate", "offline_fraction"]
 
 
 def _module(name: str) -> ModuleType:
@@ -124,7 +123,7 @@ def test_run_without_checkpoint_keeps_the_rows_it_had_reached(env, tmp_path, mon
     # What a new checkout finds: the CSV of a run whose checkpoints stayed on another machine.
     results = tmp_path / "results" / CONFIG
     results.mkdir(parents=True)
-    lost = ",".join(FIELDS) + "\n0,0,0.1,0.0,\n100,100,9.9,0.75,\n"
+    lost = ",".join(_module("run").FIELDS) + "\n0,0,0.1,0.0,\n100,100,9.9,0.75,\n"
     (results / "0.csv").write_text(lost)
 
     finished = _run(env, "--single", CONFIG, "0")
