@@ -91,6 +91,11 @@ V8_MODEL_KWARGS: dict[str, Any] = dict(
     policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", cem_samples=256, cem_elites=10, cem_iterations=3)
 )
 
+# v8 with a wider Bellman-target search: 32 samples, 4 elites, 2 iterations instead of 16 / 4 / 1.
+V13_MODEL_KWARGS: dict[str, Any] = dict(
+    policy_kwargs={**V8_MODEL_KWARGS["policy_kwargs"], "target_cem_samples": 32, "target_cem_iterations": 2}
+)
+
 # v8 with one acting snapshot of the online critic, taken every 5k gradient steps.
 V11_POLICY_KWARGS: dict[str, Any] = {
     **V8_MODEL_KWARGS["policy_kwargs"],
@@ -266,8 +271,15 @@ EXPERIMENTS: dict[str, Experiment] = {
     "pickplace_v13_target_cem": relabelled(
         PICK,
         BUDGET,
-        {"policy_kwargs": {**V8_MODEL_KWARGS["policy_kwargs"], "target_cem_samples": 32, "target_cem_iterations": 2}},
+        V13_MODEL_KWARGS,
         "v8 with a wider target search (32 samples, 4 elites, 2 iterations instead of 16 / 4 / 1)",
+    ),
+    # v13's recipe on Push, against the zoo's Push entry (v3).
+    "push_v13_target_cem": relabelled(
+        PUSH,
+        BUDGET,
+        V13_MODEL_KWARGS,
+        "Push, v8 acting search + v13's wider target search (32 x 4 x 2)",
     ),
     "push_v6_utd2_distributed": utd2_distributed(
         PUSH, V3_MODEL_KWARGS, "Push, v3 recipe, 2 gradient steps per env step, distributed"

@@ -63,7 +63,13 @@ GROUPS = {
     # Issue 16: gymnasium-robotics Fetch tasks, the paper's full method against TQC + HER.
     "headline_fetch_pickplace": ["fetch_pickplace_full_her", "fetch_pickplace_full_hgg", "fetch_pickplace_tqc_her"],
     "headline_fetch_push": ["fetch_push_full_her", "fetch_push_tqc_her"],
-    "push_candidates": ["push_full_her", "push_v3_relabel_mean_heads", "push_v6_utd2_distributed", "push_tqc_her"],
+    "push_candidates": [
+        "push_full_her",
+        "push_v3_relabel_mean_heads",
+        "push_v6_utd2_distributed",
+        "push_v13_target_cem",
+        "push_tqc_her",
+    ],
     "pickplace_300k": ["pickplace_v3_300k", "pickplace_normal_her"],
     # Issue 12: the same recipe through distributed.learn (1 collector + 1 updater) and through model.learn.
     "pickplace_distributed": ["pickplace_v3_distributed", "pickplace_v3_relabel_mean_heads"],
@@ -118,6 +124,7 @@ ABLATIONS = [
     ("v8 + a wider target search (32 x 4 x 2)", "pickplace_v13_target_cem", "pickplace_v8_acting_cem"),
     ("Push: v3 recipe against the paper's recipe", "push_v3_relabel_mean_heads", "push_full_her"),
     ("Push: v3 + 2 gradient steps per env step (distributed)", "push_v6_utd2_distributed", "push_v3_relabel_mean_heads"),
+    ("Push: v13 recipe (v8 acting + 32 x 4 x 2 targets)", "push_v13_target_cem", "push_v3_relabel_mean_heads"),
 ]
 # Success rate the brief asks the headline runs to reach.
 TARGET_SUCCESS = 0.8
