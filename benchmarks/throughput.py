@@ -2,11 +2,14 @@
 
 Both run PandaReach-v3 with HerReplayBuffer, a 256x256 network, batch 256 and one gradient step per
 environment step; the timed window starts after ``learning_starts`` so that only training steps count.
-Also times ``QTOpt.predict()`` (CEM) for a single observation.
+Also times ``QTOpt.predict()`` (CEM) for a single observation. With ``--configs``, times benchmark
+configurations instead (``benchmarks/configs.py``: their env, buffer and model settings, without the offline data),
+so that two recipes can be compared on the same machine.
 
-Example::
+Examples::
 
     OMP_NUM_THREADS=1 python benchmarks/throughput.py --steps 2000
+    OMP_NUM_THREADS=1 python benchmarks/throughput.py --configs pickplace_v8_acting_cem pickplace_v13_target_cem
 """
 
 import argparse
@@ -64,6 +67,19 @@ def training_steps_per_second(algo: type, env_id: str, steps: int, learning_star
     return (steps - 1) / elapsed
 
 
+def config_steps_per_second(name: str, steps: int, learning_starts: int) -> float:
+    """Training env steps per second of a benchmark configuration, as ``benchmarks/run.py`` builds it."""
+    from configs import EXPERIMENTS, build
+
+    model, _ = build(EXPERIMENTS[name], seed=0)  # the offline-data callbacks are left out: only online steps count
+    model.learning_starts = learning_starts
+    timer = StepTimer(learning_starts + 1)
+    model.learn(learning_starts + steps, callback=timer)
+    elapsed = time.perf_counter() - timer.start_time
+    model.env.close()
+    return (steps - 1) / elapsed
+
+
 def predict_latency_ms(env_id: str, repeats: int = 500) -> float:
     env = gym.make(env_id)
     model = QTOpt("MultiInputPolicy", env, policy_kwargs=dict(net_arch=[256, 256]))
@@ -82,9 +98,14 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000, help="timed training steps per algorithm")
     parser.add_argument("--learning-starts", type=int, default=500)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--out", type=Path, default=RESULTS / "throughput")
+    parser.add_argument("--configs", nargs="+", help="time these benchmark configurations instead of QTOpt vs TQC")
+    parser.add_argument("--out", type=Path, default=None, help="results file stem (default results/throughput)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
+    if args.configs:
+        time_configs(args)
+        return
+    args.out = args.out or RESULTS / "throughput"
 
     rows = []
     qtopt_sps = training_steps_per_second(QTOpt, args.env, args.steps, args.learning_starts)
@@ -113,6 +134,19 @@ def main() -> None:
         writer = csv.DictWriter(handle, fieldnames=["metric", "value"])
         writer.writeheader()
         writer.writerows(rows)
+
+
+def time_configs(args: argparse.Namespace) -> None:
+    """Print and append (``--out``, JSON lines) the training throughput of each named configuration."""
+    out = args.out or RESULTS / "throughput_configs"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for name in args.configs:
+        sps = config_steps_per_second(name, args.steps, args.learning_starts)
+        row = {"config": name, "env_steps_per_s": round(sps, 2), "ms_per_env_step": round(1000 / sps, 1)}
+        row.update(steps=args.steps, threads=args.threads, machine=platform.processor() or platform.machine())
+        print(row)
+        with out.with_suffix(".jsonl").open("a") as handle:
+            handle.write(json.dumps(row) + "\n")
 
 
 if __name__ == "__main__":
