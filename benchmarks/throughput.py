@@ -24,6 +24,7 @@ import numpy as np
 import panda_gym  # noqa: F401
 import torch as th
 from sb3_contrib import TQC
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.her import HerReplayBuffer
 
@@ -46,6 +47,13 @@ class StepTimer(BaseCallback):
         return True
 
 
+def timed_learn(model: BaseAlgorithm, steps: int, learning_starts: int) -> float:
+    """Train ``learning_starts + steps`` env steps; return the env steps per second after ``learning_starts``."""
+    timer = StepTimer(learning_starts + 1)
+    model.learn(learning_starts + steps, callback=timer)
+    return (steps - 1) / (time.perf_counter() - timer.start_time)
+
+
 def training_steps_per_second(algo: type, env_id: str, steps: int, learning_starts: int, **kwargs) -> float:
     env = gym.make(env_id)
     model = algo(
@@ -60,11 +68,9 @@ def training_steps_per_second(algo: type, env_id: str, steps: int, learning_star
         seed=0,
         **kwargs,
     )
-    timer = StepTimer(learning_starts + 1)
-    model.learn(learning_starts + steps, callback=timer)
-    elapsed = time.perf_counter() - timer.start_time
+    sps = timed_learn(model, steps, learning_starts)
     env.close()
-    return (steps - 1) / elapsed
+    return sps
 
 
 def config_steps_per_second(name: str, steps: int, learning_starts: int) -> float:
@@ -73,11 +79,9 @@ def config_steps_per_second(name: str, steps: int, learning_starts: int) -> floa
 
     model, _ = build(EXPERIMENTS[name], seed=0)  # the offline-data callbacks are left out: only online steps count
     model.learning_starts = learning_starts
-    timer = StepTimer(learning_starts + 1)
-    model.learn(learning_starts + steps, callback=timer)
-    elapsed = time.perf_counter() - timer.start_time
+    sps = timed_learn(model, steps, learning_starts)
     model.env.close()
-    return (steps - 1) / elapsed
+    return sps
 
 
 def predict_latency_ms(env_id: str, repeats: int = 500) -> float:
@@ -99,7 +103,9 @@ def main() -> None:
     parser.add_argument("--learning-starts", type=int, default=500)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--configs", nargs="+", help="time these benchmark configurations instead of QTOpt vs TQC")
-    parser.add_argument("--out", type=Path, default=None, help="results file stem (default results/throughput)")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="results file stem (default results/throughput, results/throughput_configs)"
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     if args.configs:
