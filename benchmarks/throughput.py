@@ -108,10 +108,10 @@ def main() -> None:
     )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
+    args.out = args.out or RESULTS / ("throughput_configs" if args.configs else "throughput")
     if args.configs:
         time_configs(args)
         return
-    args.out = args.out or RESULTS / "throughput"
 
     rows = []
     qtopt_sps = training_steps_per_second(QTOpt, args.env, args.steps, args.learning_starts)
@@ -144,14 +144,13 @@ def main() -> None:
 
 def time_configs(args: argparse.Namespace) -> None:
     """Print and append (``--out``, JSON lines) the training throughput of each named configuration."""
-    out = args.out or RESULTS / "throughput_configs"
-    out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     for name in args.configs:
         sps = config_steps_per_second(name, args.steps, args.learning_starts)
         row = {"config": name, "env_steps_per_s": round(sps, 2), "ms_per_env_step": round(1000 / sps, 1)}
         row.update(steps=args.steps, threads=args.threads, machine=platform.processor() or platform.machine())
         print(row)
-        with out.with_suffix(".jsonl").open("a") as handle:
+        with args.out.with_suffix(".jsonl").open("a") as handle:
             handle.write(json.dumps(row) + "\n")
 
 
