@@ -86,6 +86,8 @@ DYNAMIC_KWARGS: dict[str, Any] = dict(energy_sampling_prob=0.25, clip_energy=0.5
 
 # Issue 13's best measured recipe so far (with the buffer's relabel_dones=True): act on the mean of the Q-heads.
 V3_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[256, 256], action_heads="mean"))
+# v3 with the critics' inputs (observation and goals) normalised by their running mean/std, clipped at 5.
+V5_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs={**V3_MODEL_KWARGS["policy_kwargs"], "normalize_observations": True})
 # v3 acting with a wider CEM search (the zoo's PandaPickAndPlace-v3 entry).
 V8_MODEL_KWARGS: dict[str, Any] = dict(
     policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", cem_samples=256, cem_elites=10, cem_iterations=3)
@@ -210,7 +212,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "pickplace_v5_obs_norm": relabelled(
         PICK,
         BUDGET,
-        dict(policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", normalize_observations=True)),
+        V5_MODEL_KWARGS,
         "v3 + running mean/std normalisation of observations and goals (clip 5, as the HER reference)",
     ),
     # Twice the gradient steps per env step; through distributed.learn (1 collector + 1 updater) its wall time on
@@ -281,6 +283,8 @@ EXPERIMENTS: dict[str, Experiment] = {
         V13_MODEL_KWARGS,
         "Push, v8 acting search + v13's wider target search (32 x 4 x 2)",
     ),
+    # v5's observation/goal normalisation on Push, against the zoo's Push entry (v3).
+    "push_v5_obs_norm": relabelled(PUSH, BUDGET, V5_MODEL_KWARGS, "Push, v3 recipe + observation/goal normalisation"),
     "push_v6_utd2_distributed": utd2_distributed(
         PUSH, V3_MODEL_KWARGS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
     ),

@@ -66,6 +66,7 @@ GROUPS = {
     "push_candidates": [
         "push_full_her",
         "push_v3_relabel_mean_heads",
+        "push_v5_obs_norm",
         "push_v6_utd2_distributed",
         "push_v13_target_cem",
         "push_tqc_her",
@@ -123,6 +124,7 @@ ABLATIONS = [
     ("v8 + the snapshot for evaluation only", "pickplace_v12_eval_snapshots", "pickplace_v8_acting_cem"),
     ("v8 + a wider target search (32 x 4 x 2)", "pickplace_v13_target_cem", "pickplace_v8_acting_cem"),
     ("Push: v3 recipe against the paper's recipe", "push_v3_relabel_mean_heads", "push_full_her"),
+    ("Push: v3 + observation/goal normalisation", "push_v5_obs_norm", "push_v3_relabel_mean_heads"),
     ("Push: v3 + 2 gradient steps per env step (distributed)", "push_v6_utd2_distributed", "push_v3_relabel_mean_heads"),
     ("Push: v13 recipe (v8 acting + 32 x 4 x 2 targets)", "push_v13_target_cem", "push_v3_relabel_mean_heads"),
 ]
