@@ -276,6 +276,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         V13_MODEL_KWARGS,
         "v8 with a wider target search (32 samples, 4 elites, 2 iterations instead of 16 / 4 / 1)",
     ),
+    # The two levers that lifted PickAndPlace, together: v5's normalised critic inputs and v8's acting search.
+    "pickplace_v14_obs_norm_acting_cem": relabelled(
+        PICK,
+        BUDGET,
+        {"policy_kwargs": {**V8_MODEL_KWARGS["policy_kwargs"], "normalize_observations": True}},
+        "v5 acting with v8's wider CEM search (256 / 10 / 3): observation/goal normalisation + the wider search",
+    ),
     # v13's recipe on Push, against the zoo's Push entry (v3).
     "push_v13_target_cem": relabelled(
         PUSH,
