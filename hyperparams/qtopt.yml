@@ -126,23 +126,24 @@ PandaPush-v3:
     - sb3_qtopt.OfflinePretrainCallback:
         gradient_steps: 5000
 
-# Our best measured recipe (issue 13, "v8"): PD-expert offline data (30k steps, the paper's mixture) kept in a
+# Our best measured recipe (issue 13, "v5"): PD-expert offline data (30k steps, the paper's mixture) kept in a
 # normal buffer (HerHggReplayBuffer, offline and online data sampled uniformly, HER), HER-relabelled successes made
-# terminal as real ones are (relabel_dones=True), a wider acting CEM (256 samples, 10 elites, 3 iterations instead
-# of 64 / 6 / 2) maximising the mean of the Q-heads, offline pre-training (5k gradient steps) and bounded fast
-# targets (tau 0.05, a lagged copy every 200 steps, targets clipped to [-1/(1-gamma), 0]). Same settings as
-# benchmarks/configs.py "pickplace_v8_acting_cem" (tests/test_zoo.py checks that they agree); n_timesteps counts
-# online steps only (30k offline + 120k online).
-# success: 0.88 / 0.92 / 0.82 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.87 +- 0.13, 95% CI;
-#   mean of the last three evaluations 0.88 / 0.89 / 0.81), first evaluation >= 0.8 at 90k / 75k / 75k env steps,
-#   3974-4782 s per run on one core of a 2-core AMD EPYC beside another run (2026-12-18):
-#   python benchmarks/run.py --configs pickplace_v8_acting_cem --seeds 0 1 2 --jobs 2
-# Against v3 (the same with the 64 / 6 / 2 search, the previous entry; 4 seeds 0.90 / 0.92 / 0.80 / 0.90): the same
-#   final success (-0.01, Welch p 0.87), but 0.8 reached earlier (80k against 116k env steps on average, p 0.05),
-#   higher from 75k on (mean of those evaluations 0.81 against 0.74, p 0.08; last three +0.04, p 0.39), at the same
-#   wall time per step (155 against 157 s per 5k online steps on the same machine). Part of the gain is the search
-#   at test time alone (+0.05 on v3's trained models). The paper's method (hyperparams/qtopt_paper.yml: dynamic
-#   buffer + EBP): 0.76 / 0.88 / 0.82. README "Towards near-perfect success" has the rest.
+# terminal as real ones are (relabel_dones=True), the critics' inputs (observation and goals) normalised by their
+# running mean/std and clipped at 5 (normalize_observations=True, the HER reference's normaliser), the acting CEM
+# (64 samples, 6 elites, 2 iterations) maximising the mean of the Q-heads, offline pre-training (5k gradient steps)
+# and bounded fast targets (tau 0.05, a lagged copy every 200 steps, targets clipped to [-1/(1-gamma), 0]). Same
+# settings as benchmarks/configs.py "pickplace_v5_obs_norm" (tests/test_zoo.py checks that they agree); n_timesteps
+# counts online steps only (30k offline + 120k online).
+# success: 0.94 / 0.96 / 0.94 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.947 +- 0.03, 95% CI;
+#   mean of the last three evaluations 0.94 / 0.927 / 0.96), first evaluation >= 0.8 at 70k / 55k / 45k env steps,
+#   2474 / 2566 / 2943 s per run on one core of a 2-core AMD EPYC beside another run (2026-12-20):
+#   python benchmarks/run.py --configs pickplace_v5_obs_norm --seeds 0 1 2 --jobs 2
+# Against v8 (the previous entry: v3 acting with a 256 / 10 / 3 search; 0.88 / 0.92 / 0.82): +0.07 at 150k
+#   (Welch p 0.12), mean of the evaluations from 75k on 0.92 / 0.92 / 0.92 against 0.81 / 0.84 / 0.80
+#   (p 0.01); against v3 (the
+#   same without the normalisation; 0.90 / 0.92 / 0.80 / 0.90) +0.07 (p 0.09). The paper's method
+#   (hyperparams/qtopt_paper.yml: dynamic buffer + EBP): 0.76 / 0.88 / 0.82. README "Towards near-perfect success"
+#   has the rest.
 PandaPickAndPlace-v3:
   <<: *her-defaults
   n_timesteps: !!float 1.2e5
@@ -151,9 +152,6 @@ PandaPickAndPlace-v3:
   tau: 0.05
   lagged_target_interval: 200
   target_bounds: [-20.0, 0.0]
-  cem_samples: 256
-  cem_elites: 10
-  cem_iterations: 3
   target_cem_samples: 16
   target_cem_iterations: 1
   env_wrapper: sb3_qtopt.SeededResetWrapper
@@ -163,7 +161,7 @@ PandaPickAndPlace-v3:
     n_sampled_goal=4,
     relabel_dones=True,
   )"
-  policy_kwargs: "dict(net_arch=[256, 256], action_heads='mean')"
+  policy_kwargs: "dict(net_arch=[256, 256], action_heads='mean', normalize_observations=True)"
   callback:
     - sb3_qtopt.PDExpertCallback:
         n_offline_steps: 30000
