@@ -84,11 +84,12 @@ TQC_KWARGS: dict[str, Any] = dict(
 )
 DYNAMIC_KWARGS: dict[str, Any] = dict(energy_sampling_prob=0.25, clip_energy=0.5, offline_sample_ratio=0.2)
 
-# Issue 13's best measured recipe so far (with the buffer's relabel_dones=True): act on the mean of the Q-heads.
+# Issue 13's v3 (with the buffer's relabel_dones=True): act on the mean of the Q-heads.
 V3_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[256, 256], action_heads="mean"))
-# v3 with the critics' inputs (observation and goals) normalised by their running mean/std, clipped at 5.
+# v3 with the critics' inputs (observation and goals) normalised by their running mean/std, clipped at 5 (the
+# zoo's PandaPickAndPlace-v3 entry).
 V5_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs={**V3_MODEL_KWARGS["policy_kwargs"], "normalize_observations": True})
-# v3 acting with a wider CEM search (the zoo's PandaPickAndPlace-v3 entry).
+# v3 acting with a wider CEM search (the zoo's PandaPickAndPlace-v3 entry until v5).
 V8_MODEL_KWARGS: dict[str, Any] = dict(
     policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", cem_samples=256, cem_elites=10, cem_iterations=3)
 )
@@ -276,7 +277,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         V13_MODEL_KWARGS,
         "v8 with a wider target search (32 samples, 4 elites, 2 iterations instead of 16 / 4 / 1)",
     ),
-    # The two levers that lifted PickAndPlace, together: v5's normalised critic inputs and v8's acting search.
+    # The two levers that moved PickAndPlace, together: v5's normalised critic inputs and v8's acting search.
     "pickplace_v14_obs_norm_acting_cem": relabelled(
         PICK,
         BUDGET,
