@@ -215,7 +215,10 @@ EXPERIMENTS: dict[str, Experiment] = {
         BUDGET,
         V5_MODEL_KWARGS,
         "v3 + running mean/std normalisation of observations and goals (clip 5, as the HER reference)",
+        same_run_as="pickplace_v5_300k",
     ),
+    # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
+    "pickplace_v5_300k": relabelled(PICK, 2 * BUDGET, V5_MODEL_KWARGS, "v5 recipe run to 300k env steps"),
     # Twice the gradient steps per env step; through distributed.learn (1 collector + 1 updater) its wall time on
     # 2 cores is about a synchronous v3 run's on one (docs/distributed.md, run 8: 2.1x the env steps/s).
     "pickplace_v6_utd2_distributed": utd2_distributed(
