@@ -87,7 +87,7 @@ DYNAMIC_KWARGS: dict[str, Any] = dict(energy_sampling_prob=0.25, clip_energy=0.5
 # Issue 13's v3 (with the buffer's relabel_dones=True): act on the mean of the Q-heads.
 V3_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[256, 256], action_heads="mean"))
 # v3 with the critics' inputs (observation and goals) normalised by their running mean/std, clipped at 5 (the
-# zoo's PandaPickAndPlace-v3 entry).
+# zoo's PandaPickAndPlace-v3 and PandaPush-v3 entries).
 V5_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs={**V3_MODEL_KWARGS["policy_kwargs"], "normalize_observations": True})
 # v3 acting with a wider CEM search (the zoo's PandaPickAndPlace-v3 entry until v5).
 V8_MODEL_KWARGS: dict[str, Any] = dict(
@@ -287,14 +287,14 @@ EXPERIMENTS: dict[str, Experiment] = {
         {"policy_kwargs": {**V8_MODEL_KWARGS["policy_kwargs"], "normalize_observations": True}},
         "v5 acting with v8's wider CEM search (256 / 10 / 3): observation/goal normalisation + the wider search",
     ),
-    # v13's recipe on Push, against the zoo's Push entry (v3).
+    # v13's recipe on Push, against v3's (the zoo's Push entry until v5).
     "push_v13_target_cem": relabelled(
         PUSH,
         BUDGET,
         V13_MODEL_KWARGS,
         "Push, v8 acting search + v13's wider target search (32 x 4 x 2)",
     ),
-    # v5's observation/goal normalisation on Push, against the zoo's Push entry (v3).
+    # v5's observation/goal normalisation on Push (the zoo's Push entry), against v3's.
     "push_v5_obs_norm": relabelled(PUSH, BUDGET, V5_MODEL_KWARGS, "Push, v3 recipe + observation/goal normalisation"),
     "push_v6_utd2_distributed": utd2_distributed(
         PUSH, V3_MODEL_KWARGS, "Push, v3 recipe, 2 gradient steps per env step, distributed"

@@ -32,7 +32,7 @@ GROUPS = {
         "pickplace_v5_obs_norm",
         "pickplace_tqc_her",
     ],
-    "headline_push": ["push_full_her", "push_v3_relabel_mean_heads", "push_tqc_her"],
+    "headline_push": ["push_full_her", "push_v5_obs_norm", "push_v3_relabel_mean_heads", "push_tqc_her"],
     # First attempts: minimum over all four target heads (+ conservative penalty 0.1), tau 0.005 or 0.05.
     "pickplace_target_fix": [
         "pickplace_full_her",
@@ -238,10 +238,11 @@ def plot_group(name: str, configs: list[str]) -> Path | None:
         for axis, key, label in ((axes[0], "env_steps", "env steps (offline included)"), (axes[1], "wall_s", "wall s")):
             x, y = aligned(runs, key)
             mean = y.mean(axis=0)
+            (line,) = axis.plot(x, mean, label=f"{config} (n={len(y)})")
             if len(y) > 1:
                 half = stats.t.ppf(0.975, len(y) - 1) * stats.sem(y, axis=0)
-                axis.fill_between(x, mean - half, mean + half, alpha=0.2)
-            axis.plot(x, mean, label=f"{config} (n={len(y)})")
+                # In the line's colour: the band would otherwise take the next colour of the cycle.
+                axis.fill_between(x, mean - half, mean + half, alpha=0.2, color=line.get_color())
             axis.set_xlabel(label)
             axis.set_ylabel("success rate (50 test episodes)")
             axis.set_ylim(-0.02, 1.02)

@@ -92,16 +92,18 @@ PandaSlide-v3: &her-defaults
         c: 3.0
         lipschitz: 5.0
 
-# Issue 13's v3 recipe (PD data in a normal buffer, relabel_dones, acting on the mean of the Q-heads, offline
-# pre-training, bounded fast targets): PandaPickAndPlace-v3 below without its wider acting search, which did not
-# help Push (v3's trained Push model: 0.93 with its own search, 0.91 with 256 / 10 / 3). Same settings as
-# benchmarks/configs.py "push_v3_relabel_mean_heads" (tests/test_zoo.py checks that they agree); n_timesteps counts
-# online steps only.
-# success: 0.86 / 0.94 / 0.92 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.91 +- 0.10, 95% CI;
-#   mean of the last three evaluations 0.77 / 0.85 / 0.88); seed 2 took 5320 s on one core of a 2-core CPU
-#   (2026-12-18, resumed across two sessions), seeds 0 / 1 7911 / 7249 s on a 3-4x slower machine:
-#   python benchmarks/run.py --configs push_v3_relabel_mean_heads --seeds 0 1 2 --jobs 2
-# Against: the paper's method (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84 (+0.06, Welch p 0.12).
+# Issue 13's v5 recipe, PandaPickAndPlace-v3's below: PD data in a normal buffer, relabel_dones, the critics'
+# inputs normalised by their running mean/std, acting on the mean of the Q-heads, offline pre-training, bounded fast
+# targets. Same settings as benchmarks/configs.py "push_v5_obs_norm" (tests/test_zoo.py checks that they agree);
+# n_timesteps counts online steps only.
+# success: 0.88 / 0.86 / 0.90 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.88), mean of the last
+#   three evaluations 0.92 / 0.853 / 0.887, first evaluation >= 0.8 at 70k / 55k / 50k env steps, 3011 / 2444 /
+#   2456 s per run on one core of a 2-core AMD EPYC beside another run (2026-12-20):
+#   python benchmarks/run.py --configs push_v5_obs_norm --seeds 0 1 2 --jobs 2
+# Against v3 (the previous entry, the same without the normalisation; 0.86 / 0.94 / 0.92): -0.03 at 150k (Welch
+#   p 0.39), last three +0.05 (p 0.24), mean of the evaluations from 75k on 0.85 against 0.76 (p 0.04), 0.8 first
+#   reached at 58k instead of 100k env steps (p 0.01). The paper's method (hyperparams/qtopt_paper.yml)
+#   0.82 / 0.88 / 0.84.
 PandaPush-v3:
   <<: *her-defaults
   n_timesteps: !!float 1.2e5
@@ -119,7 +121,7 @@ PandaPush-v3:
     n_sampled_goal=4,
     relabel_dones=True,
   )"
-  policy_kwargs: "dict(net_arch=[256, 256], action_heads='mean')"
+  policy_kwargs: "dict(net_arch=[256, 256], action_heads='mean', normalize_observations=True)"
   callback:
     - sb3_qtopt.PDExpertCallback:
         n_offline_steps: 30000
