@@ -140,6 +140,8 @@ PandaPush-v3:
 #   mean of the last three evaluations 0.94 / 0.927 / 0.96), first evaluation >= 0.8 at 70k / 55k / 45k env steps,
 #   2474 / 2566 / 2943 s per run on one core of a 2-core AMD EPYC beside another run (2026-12-20):
 #   python benchmarks/run.py --configs pickplace_v5_obs_norm --seeds 0 1 2 --jobs 2
+#   A fourth seed, run to 300k (python benchmarks/run.py --configs pickplace_v5_300k --seeds 3): 0.88 at 150k (last
+#   three 0.98 / 0.92 / 0.88; over four seeds 0.93 +- 0.06), 0.98 at 300k (last three 0.92 / 1.00 / 0.98).
 # Against v8 (the previous entry: v3 acting with a 256 / 10 / 3 search; 0.88 / 0.92 / 0.82): +0.07 at 150k
 #   (Welch p 0.12), mean of the evaluations from 75k on 0.92 / 0.92 / 0.92 against 0.81 / 0.84 / 0.80
 #   (p 0.01); against v3 (the
