@@ -287,6 +287,11 @@ EXPERIMENTS: dict[str, Experiment] = {
         {"policy_kwargs": {**V8_MODEL_KWARGS["policy_kwargs"], "normalize_observations": True}},
         "v5 acting with v8's wider CEM search (256 / 10 / 3): observation/goal normalisation + the wider search",
     ),
+    # v5 with 2 gradient steps per env step: v6 and v10 were far ahead early and ended on v3's and v8's plateau; v5
+    # lifted the plateau, so the two together. Needs both cores of a 2-core machine (collector + updater).
+    "pickplace_v15_obs_norm_utd2": utd2_distributed(
+        PICK, V5_MODEL_KWARGS, "v5 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
+    ),
     # v13's recipe on Push, against v3's (the zoo's Push entry until v5).
     "push_v13_target_cem": relabelled(
         PUSH,
