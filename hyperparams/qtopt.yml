@@ -104,7 +104,7 @@ PandaSlide-v3: &her-defaults
 #   p 0.39), last three +0.05 (p 0.24), mean of the evaluations from 75k on 0.85 against 0.76 (p 0.04), 0.8 first
 #   reached at 58k instead of 100k env steps (p 0.01). The paper's method (hyperparams/qtopt_paper.yml)
 #   0.82 / 0.88 / 0.84.
-PandaPush-v3:
+PandaPush-v3: &panda-object-recipe
   <<: *her-defaults
   n_timesteps: !!float 1.2e5
   buffer_size: 200000
@@ -148,29 +148,9 @@ PandaPush-v3:
 #   same without the normalisation; 0.90 / 0.92 / 0.80 / 0.90) +0.07 (p 0.09). The paper's method
 #   (hyperparams/qtopt_paper.yml: dynamic buffer + EBP): 0.76 / 0.88 / 0.82. README "Towards near-perfect success"
 #   has the rest.
+# The same settings as PandaPush-v3 above.
 PandaPickAndPlace-v3:
-  <<: *her-defaults
-  n_timesteps: !!float 1.2e5
-  buffer_size: 200000
-  batch_size: 256
-  tau: 0.05
-  lagged_target_interval: 200
-  target_bounds: [-20.0, 0.0]
-  target_cem_samples: 16
-  target_cem_iterations: 1
-  env_wrapper: sb3_qtopt.SeededResetWrapper
-  replay_buffer_class: HerHggReplayBuffer
-  replay_buffer_kwargs: "dict(
-    goal_selection_strategy='future',
-    n_sampled_goal=4,
-    relabel_dones=True,
-  )"
-  policy_kwargs: "dict(net_arch=[256, 256], action_heads='mean', normalize_observations=True)"
-  callback:
-    - sb3_qtopt.PDExpertCallback:
-        n_offline_steps: 30000
-    - sb3_qtopt.OfflinePretrainCallback:
-        gradient_steps: 5000
+  <<: *panda-object-recipe
 
 # Two blocks, two goal markers: HGGGoalWrapper only moves panda-gym's single "target" marker, so
 # HER without HGG here (no HGGGoalWrapper, and no HGGCallback: the merge above would copy it).
