@@ -301,6 +301,22 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     # v5's observation/goal normalisation on Push (the zoo's Push entry), against v3's.
     "push_v5_obs_norm": relabelled(PUSH, BUDGET, V5_MODEL_KWARGS, "Push, v3 recipe + observation/goal normalisation"),
+    # Push's v5 failures are early pushes that send the cube 0.2-0.8 m away (12 of 100 test episodes of seed 0 at
+    # 150k): with gamma 0.95 a step nearer success 26 steps out (the PD expert's mean episode) is worth 0.26, with
+    # 0.98 it is worth 0.59, so the argmax has more to go on far from the goal.
+    "push_v16_gamma098": relabelled(
+        PUSH,
+        BUDGET,
+        {**V5_MODEL_KWARGS, "gamma": 0.98, "target_bounds": (-1 / (1 - 0.98), 0.0)},
+        "Push, v5 with gamma 0.98 (targets clipped to [-50, 0])",
+    ),
+    # v5 with the learning rate decayed linearly from 1e-3 to 1e-4, against late-run policy churn (v4 on v3).
+    "push_v17_lr_decay": relabelled(
+        PUSH,
+        BUDGET,
+        {**V5_MODEL_KWARGS, "learning_rate": linear_decay(1e-3, 1e-4)},
+        "Push, v5 + learning rate decayed linearly from 1e-3 to 1e-4",
+    ),
     "push_v6_utd2_distributed": utd2_distributed(
         PUSH, V3_MODEL_KWARGS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
     ),

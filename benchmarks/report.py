@@ -72,6 +72,8 @@ GROUPS = {
         "push_v5_obs_norm",
         "push_v6_utd2_distributed",
         "push_v13_target_cem",
+        "push_v16_gamma098",
+        "push_v17_lr_decay",
         "push_tqc_her",
     ],
     "pickplace_300k": ["pickplace_v5_300k", "pickplace_v3_300k", "pickplace_normal_her"],
@@ -133,6 +135,8 @@ ABLATIONS = [
     ("Push: v3 + observation/goal normalisation", "push_v5_obs_norm", "push_v3_relabel_mean_heads"),
     ("Push: v3 + 2 gradient steps per env step (distributed)", "push_v6_utd2_distributed", "push_v3_relabel_mean_heads"),
     ("Push: v13 recipe (v8 acting + 32 x 4 x 2 targets)", "push_v13_target_cem", "push_v3_relabel_mean_heads"),
+    ("Push: v5 with gamma 0.98", "push_v16_gamma098", "push_v5_obs_norm"),
+    ("Push: v5 + learning rate 1e-3 -> 1e-4 linearly", "push_v17_lr_decay", "push_v5_obs_norm"),
 ]
 # Success rate the brief asks the headline runs to reach.
 TARGET_SUCCESS = 0.8
