@@ -317,6 +317,14 @@ EXPERIMENTS: dict[str, Experiment] = {
         {**V5_MODEL_KWARGS, "learning_rate": linear_decay(1e-3, 1e-4)},
         "Push, v5 + learning rate decayed linearly from 1e-3 to 1e-4",
     ),
+    # v5 acting on Q(s, a) - 0.2 |a|^2 from the first step: on v5's three trained Push models this penalty (chosen on
+    # held-out episodes) took 0.88 / 0.90 / 0.90 to 0.98 / 0.92 / 0.96 on the test episodes (benchmarks/acting_cem.py).
+    "push_v18_action_penalty": relabelled(
+        PUSH,
+        BUDGET,
+        {"policy_kwargs": {**V5_MODEL_KWARGS["policy_kwargs"], "action_penalty": 0.2}},
+        "Push, v5 acting on Q(s, a) - 0.2 |a|^2 (gentler pushes)",
+    ),
     "push_v6_utd2_distributed": utd2_distributed(
         PUSH, V3_MODEL_KWARGS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
     ),

@@ -74,6 +74,7 @@ GROUPS = {
         "push_v13_target_cem",
         "push_v16_gamma098",
         "push_v17_lr_decay",
+        "push_v18_action_penalty",
         "push_tqc_her",
     ],
     "pickplace_300k": ["pickplace_v5_300k", "pickplace_v3_300k", "pickplace_normal_her"],
@@ -137,6 +138,7 @@ ABLATIONS = [
     ("Push: v13 recipe (v8 acting + 32 x 4 x 2 targets)", "push_v13_target_cem", "push_v3_relabel_mean_heads"),
     ("Push: v5 with gamma 0.98", "push_v16_gamma098", "push_v5_obs_norm"),
     ("Push: v5 + learning rate 1e-3 -> 1e-4 linearly", "push_v17_lr_decay", "push_v5_obs_norm"),
+    ("Push: v5 acting on Q - 0.2 |a|^2", "push_v18_action_penalty", "push_v5_obs_norm"),
 ]
 # Success rate the brief asks the headline runs to reach.
 TARGET_SUCCESS = 0.8
