@@ -1,9 +1,11 @@
 """
-Success of trained models under other acting searches: the same Q-networks, other CEM settings and Q-heads.
+Success of trained models under other acting searches: the same Q-networks, other CEM settings, Q-heads and action
+penalties.
 
 Each model (a checkpoint's ``model.zip`` with the seed of its run) is evaluated on the runner's test episodes
-(``configs.eval_seed``, as benchmarks/run.py) once per setting, through ``QTOpt.set_acting``; one json line per
-model and setting is appended to ``--out``.
+(``configs.eval_seed``, as benchmarks/run.py; ``--held-out`` moves them 50,000 seeds on, to choose a setting on other
+episodes than the ones it is reported on) once per setting, through ``QTOpt.set_acting``; one json line per model and
+setting is appended to ``--out``.
 
     OMP_NUM_THREADS=1 python benchmarks/acting_cem.py \
         benchmarks/checkpoints/pickplace_v3_relabel_mean_heads/3/step-000120000/model.zip:3 \
@@ -11,8 +13,12 @@ model and setting is appended to ``--out``.
 """
 
 import argparse
+import itertools
 import json
 from pathlib import Path
+
+# Seeds of the held-out episodes start this far after the test episodes' first seed.
+HELD_OUT_OFFSET = 50_000
 
 
 def main() -> None:
@@ -21,6 +27,8 @@ def main() -> None:
     parser.add_argument("--env", default="PandaPickAndPlace-v3")
     parser.add_argument("--settings", nargs="+", default=["64x6x2", "256x10x3"], help="SAMPLESxELITESxITERATIONS")
     parser.add_argument("--heads", nargs="+", default=["first", "mean", "min"])
+    parser.add_argument("--action-penalties", nargs="+", type=float, default=[0.0], help="weights w of |a|^2")
+    parser.add_argument("--held-out", action="store_true", help="episodes other than the runner's test episodes")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
@@ -36,15 +44,18 @@ def main() -> None:
         path, seed = spec.rsplit(":", 1)
         model = load_trained(path, args.env)
         trained = model.policy.cem_config, model.policy.action_heads
-        for samples, elites, iterations in settings:
-            for heads in args.heads:
-                model.set_acting(cem_samples=samples, cem_elites=elites, cem_iterations=iterations, action_heads=heads)
-                result = evaluate_success(model, args.env, args.episodes, eval_seed(int(seed)))
-                row = dict(model=path, seed=int(seed), samples=samples, elites=elites, iterations=iterations)
-                row.update(heads=heads, trained_with=f"{trained[0].n_samples}x{trained[0].n_iterations} {trained[1]}")
-                with args.out.open("a") as out:
-                    out.write(json.dumps({**row, **result}) + "\n")
-                print(row, result["success_rate"], flush=True)
+        first_episode_seed = eval_seed(int(seed)) + (HELD_OUT_OFFSET if args.held_out else 0)
+        for (samples, elites, iterations), heads, penalty in itertools.product(settings, args.heads, args.action_penalties):
+            model.set_acting(
+                cem_samples=samples, cem_elites=elites, cem_iterations=iterations, action_heads=heads, action_penalty=penalty
+            )
+            result = evaluate_success(model, args.env, args.episodes, first_episode_seed)
+            row = dict(model=path, seed=int(seed), samples=samples, elites=elites, iterations=iterations)
+            row.update(heads=heads, action_penalty=penalty, first_episode_seed=first_episode_seed)
+            row.update(trained_with=f"{trained[0].n_samples}x{trained[0].n_iterations} {trained[1]}")
+            with args.out.open("a") as out:
+                out.write(json.dumps({**row, **result}) + "\n")
+            print(row, result["success_rate"], flush=True)
 
 
 if __name__ == "__main__":

@@ -182,6 +182,39 @@ def test_set_acting_rejects_bad_values_and_changes_nothing():
     assert model.policy_kwargs == {**TINY}
 
 
+def test_action_penalty_takes_gentler_actions_keeps_the_targets_and_survives_save_load(tmp_path):
+    model = point_model()
+    model.learn(100)
+    env = PointGoalEnv(episode_length=10)
+    obs_batch = [env.reset(seed=seed)[0] for seed in range(16)]
+    tensors, _ = model.policy.obs_to_tensor({key: np.stack([o[key] for o in obs_batch]) for key in obs_batch[0]})
+    th.manual_seed(0)
+    targets = model.policy.target_q_values(tensors)
+    plain = np.stack([model.predict(obs, deterministic=True)[0] for obs in obs_batch])
+
+    model.set_acting(action_penalty=5.0)
+    gentle = np.stack([model.predict(obs, deterministic=True)[0] for obs in obs_batch])
+    # A weight far above the Q-values' spread over actions pulls every greedy action towards 0.
+    assert np.square(gentle).sum() < 0.5 * np.square(plain).sum()
+    th.manual_seed(0)
+    th.testing.assert_close(model.policy.target_q_values(tensors), targets)
+
+    model.save(tmp_path / "model")
+    loaded = QTOpt.load(tmp_path / "model", env=PointGoalEnv(episode_length=10))
+    assert loaded.policy.action_penalty == 5.0 and loaded.policy_kwargs["action_penalty"] == 5.0
+    np.testing.assert_array_equal(np.stack([loaded.predict(obs, deterministic=True)[0] for obs in obs_batch]), gentle)
+
+
+def test_action_penalty_is_checked_where_given():
+    with pytest.raises(ValueError, match="action_penalty"):
+        point_model(action_penalty=-0.1)
+    model = point_model()
+    with pytest.raises(TypeError, match="action_penalty"):
+        model.set_acting(cem_samples=128, action_penalty="0.2")
+    assert model.policy.action_penalty == 0.0 and model.policy.cem_config.n_samples == 64
+    assert "action_penalty" not in model.policy_kwargs
+
+
 def test_acting_snapshots_are_averaged_with_the_online_critic_once_taken():
     model = point_model(acting_snapshots=1, action_heads="mean")
     set_heads(model.critic, [[-1.0, 0.0], [-1.0, 0.0]])  # the online critic wants a0 = -1

@@ -19,7 +19,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_qtopt.common.checks import check_bool, check_int
+from sb3_qtopt.common.checks import check_bool, check_float, check_int
 from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize, q_values_of_action_samples
 from sb3_qtopt.qtopt.normalization import NormalizedExtractor
 from sb3_qtopt.qtopt.snapshots import CriticSnapshots
@@ -120,6 +120,8 @@ class QTOptPolicy(BasePolicy):
     :param acting_snapshot_interval: Gradient steps between two snapshots (the newest replaces the oldest).
     :param explore_with_snapshots: Whether exploratory actions (data collection) act on the snapshots too; ``False``:
         only deterministic ones (evaluation, deployment) do.
+    :param action_penalty: The acting CEM maximises ``Q(s, a) - action_penalty * |a|^2``, so that of near-equal
+        actions the gentler one is taken (0: the plain argmax); the Bellman targets keep the plain one.
     """
 
     critic: ContinuousCritic
@@ -154,6 +156,7 @@ class QTOptPolicy(BasePolicy):
         acting_snapshots: int = 0,
         acting_snapshot_interval: int = 5000,
         explore_with_snapshots: bool = True,
+        action_penalty: float = 0.0,
     ):
         super().__init__(
             observation_space,
@@ -187,6 +190,7 @@ class QTOptPolicy(BasePolicy):
         self.acting_snapshots = check_int("acting_snapshots", acting_snapshots, minimum=0)
         self.acting_snapshot_interval = check_int("acting_snapshot_interval", acting_snapshot_interval, minimum=1)
         self.explore_with_snapshots = check_bool("explore_with_snapshots", explore_with_snapshots)
+        self.action_penalty = check_float("action_penalty", action_penalty, low=0.0)
         # Multi-dimensional boxes are searched flat, as SB3's critics and buffers store them.
         self.action_dim = int(np.prod(action_space.shape))
         self._build(lr_schedule)
@@ -229,6 +233,7 @@ class QTOptPolicy(BasePolicy):
         cem_elites: int | None = None,
         cem_iterations: int | None = None,
         action_heads: str | None = None,
+        action_penalty: float | None = None,
     ) -> None:
         """
         Change how the greedy action is searched for; the Q-networks and the target CEM stay as they are.
@@ -237,15 +242,20 @@ class QTOptPolicy(BasePolicy):
         :param cem_elites: CEM elites when acting (``None``: unchanged).
         :param cem_iterations: CEM iterations when acting (``None``: unchanged).
         :param action_heads: ``"first"``, ``"mean"`` or ``"min"`` of the online Q-heads (``None``: unchanged).
+        :param action_penalty: Weight of ``|a|^2`` subtracted from the acting scores (``None``: unchanged).
         """
         if action_heads is not None and action_heads not in ACTION_HEADS:
             raise ValueError(f"action_heads must be one of {ACTION_HEADS}, got {action_heads!r}")
+        if action_penalty is not None:
+            action_penalty = check_float("action_penalty", action_penalty, low=0.0)
         changes = dict(n_samples=cem_samples, n_elites=cem_elites, n_iterations=cem_iterations)
         self.cem_config = dataclasses.replace(
             self.cem_config, **{field: value for field, value in changes.items() if value is not None}
         )
         if action_heads is not None:
             self.action_heads = action_heads
+        if action_penalty is not None:
+            self.action_penalty = action_penalty
         self.cem_fixed_noise = self._fixed_noise().to(self.cem_fixed_noise.device)
 
     def make_critic(self) -> ContinuousCritic:
@@ -298,6 +308,7 @@ class QTOptPolicy(BasePolicy):
                 acting_snapshots=self.acting_snapshots,
                 acting_snapshot_interval=self.acting_snapshot_interval,
                 explore_with_snapshots=self.explore_with_snapshots,
+                action_penalty=self.action_penalty,
                 normalize_observations=self.normalize_observations,
                 lr_schedule=self._dummy_schedule,  # not needed to load the policy alone
                 optimizer_class=self.optimizer_class,
@@ -319,6 +330,7 @@ class QTOptPolicy(BasePolicy):
         features: th.Tensor | None = None,
         heads: str | None = None,
         extra_critics: Sequence[ContinuousCritic] = (),
+        action_penalty: float = 0.0,
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         Greedy action of ``critic``'s first Q-network, found by CEM for a batch of observations.
@@ -332,7 +344,8 @@ class QTOptPolicy(BasePolicy):
         :param features: ``critic``'s features of ``obs`` if the caller already has them.
         :param heads: ``None`` scores with the first Q-network, ``"mean"``/``"min"`` combine all of them.
         :param extra_critics: More critics scored with ``critic`` (their first Q-network, or all with ``heads``).
-        :return: Actions in ``[-1, 1]`` ``(batch, action_dim)`` and their Q-values ``(batch,)``.
+        :param action_penalty: Weight of ``|a|^2`` subtracted from the Q-values before maximising.
+        :return: Actions in ``[-1, 1]`` ``(batch, action_dim)`` and their scores ``(batch,)`` (Q-values less the penalty).
         """
         if features is None:
             features = critic.extract_features(obs, critic.features_extractor)
@@ -346,7 +359,8 @@ class QTOptPolicy(BasePolicy):
         def score(actions: th.Tensor) -> th.Tensor:
             with th.autocast(device_type, dtype=th.bfloat16, enabled=bfloat16):
                 values = th.stack([q_values_of_action_samples(q_net, f, actions) for q_net, f in q_nets]).float()
-            return values.min(dim=0).values if heads == "min" else values.mean(dim=0)
+            combined = values.min(dim=0).values if heads == "min" else values.mean(dim=0)
+            return combined - action_penalty * actions.square().sum(dim=-1) if action_penalty else combined
 
         return cem_maximize(
             score,
@@ -366,7 +380,13 @@ class QTOptPolicy(BasePolicy):
         use_snapshots = self.critic_snapshots is not None and (deterministic or self.explore_with_snapshots)
         snapshots = self.critic_snapshots.active() if use_snapshots else []
         actions, _ = self.cem_argmax(
-            self.critic, observation, self.cem_config, deterministic=deterministic, heads=heads, extra_critics=snapshots
+            self.critic,
+            observation,
+            self.cem_config,
+            deterministic=deterministic,
+            heads=heads,
+            extra_critics=snapshots,
+            action_penalty=self.action_penalty,
         )
         return actions
 

@@ -641,6 +641,7 @@ class QTOpt(OffPolicyAlgorithm):
         cem_elites: int | None = None,
         cem_iterations: int | None = None,
         action_heads: str | None = None,
+        action_penalty: float | None = None,
     ) -> None:
         """
         Change how the policy searches for its actions, e.g. a wider CEM search to deploy a trained model.
@@ -651,13 +652,15 @@ class QTOpt(OffPolicyAlgorithm):
         :param cem_elites: CEM elites when acting (``None``: unchanged).
         :param cem_iterations: CEM iterations when acting (``None``: unchanged).
         :param action_heads: ``"first"``, ``"mean"`` or ``"min"`` of the online Q-heads (``None``: unchanged).
+        :param action_penalty: Weight of ``|a|^2`` subtracted from the acting scores (``None``: unchanged).
         """
-        self.policy.set_acting(cem_samples, cem_elites, cem_iterations, action_heads)
+        self.policy.set_acting(cem_samples, cem_elites, cem_iterations, action_heads, action_penalty)
         # The saved policy_kwargs rebuild the policy on load, so they take the policy's settings as they now are: the
         # fixed CEM noise gets the new shape, and target settings that followed the acting ones (None) keep what the
         # Q-networks were trained with.
         settings = self.policy._get_constructor_parameters()
         names = ["cem_samples", "cem_elites", "cem_iterations", "action_heads"]
+        names += ["action_penalty"] if action_penalty is not None else []
         names += [
             name
             for name in ("target_cem_samples", "target_cem_elites", "target_cem_iterations")
