@@ -292,6 +292,13 @@ EXPERIMENTS: dict[str, Experiment] = {
     "pickplace_v15_obs_norm_utd2": utd2_distributed(
         PICK, V5_MODEL_KWARGS, "v5 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
     ),
+    # Push's action penalty (push_v18_action_penalty) on PickAndPlace: one recipe for both tasks if it does no harm.
+    "pickplace_v19_action_penalty": relabelled(
+        PICK,
+        BUDGET,
+        {"policy_kwargs": {**V5_MODEL_KWARGS["policy_kwargs"], "action_penalty": 0.2}},
+        "v5 acting on Q(s, a) - 0.2 |a|^2",
+    ),
     # v13's recipe on Push, against v3's (the zoo's Push entry until v5).
     "push_v13_target_cem": relabelled(
         PUSH,

@@ -62,6 +62,7 @@ GROUPS = {
         "pickplace_v13_target_cem",
         "pickplace_v14_obs_norm_acting_cem",
         "pickplace_v15_obs_norm_utd2",
+        "pickplace_v19_action_penalty",
     ],
     # Issue 16: gymnasium-robotics Fetch tasks, the paper's full method against TQC + HER.
     "headline_fetch_pickplace": ["fetch_pickplace_full_her", "fetch_pickplace_full_hgg", "fetch_pickplace_tqc_her"],
@@ -132,6 +133,7 @@ ABLATIONS = [
     ("v8 + a wider target search (32 x 4 x 2)", "pickplace_v13_target_cem", "pickplace_v8_acting_cem"),
     ("v5 acting with v8's wider CEM (256 x 10 x 3)", "pickplace_v14_obs_norm_acting_cem", "pickplace_v5_obs_norm"),
     ("v5 + 2 gradient steps per env step (distributed)", "pickplace_v15_obs_norm_utd2", "pickplace_v5_obs_norm"),
+    ("v5 acting on Q - 0.2 |a|^2", "pickplace_v19_action_penalty", "pickplace_v5_obs_norm"),
     ("Push: v3 recipe against the paper's recipe", "push_v3_relabel_mean_heads", "push_full_her"),
     ("Push: v3 + observation/goal normalisation", "push_v5_obs_norm", "push_v3_relabel_mean_heads"),
     ("Push: v3 + 2 gradient steps per env step (distributed)", "push_v6_utd2_distributed", "push_v3_relabel_mean_heads"),
