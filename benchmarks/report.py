@@ -133,14 +133,14 @@ ABLATIONS = [
     ("v8 + a wider target search (32 x 4 x 2)", "pickplace_v13_target_cem", "pickplace_v8_acting_cem"),
     ("v5 acting with v8's wider CEM (256 x 10 x 3)", "pickplace_v14_obs_norm_acting_cem", "pickplace_v5_obs_norm"),
     ("v5 + 2 gradient steps per env step (distributed)", "pickplace_v15_obs_norm_utd2", "pickplace_v5_obs_norm"),
-    ("v5 acting on Q - 0.2 |a|^2", "pickplace_v19_action_penalty", "pickplace_v5_obs_norm"),
+    ("v5 acting on Q - 0.2 ‖a‖²", "pickplace_v19_action_penalty", "pickplace_v5_obs_norm"),
     ("Push: v3 recipe against the paper's recipe", "push_v3_relabel_mean_heads", "push_full_her"),
     ("Push: v3 + observation/goal normalisation", "push_v5_obs_norm", "push_v3_relabel_mean_heads"),
     ("Push: v3 + 2 gradient steps per env step (distributed)", "push_v6_utd2_distributed", "push_v3_relabel_mean_heads"),
     ("Push: v13 recipe (v8 acting + 32 x 4 x 2 targets)", "push_v13_target_cem", "push_v3_relabel_mean_heads"),
     ("Push: v5 with gamma 0.98", "push_v16_gamma098", "push_v5_obs_norm"),
     ("Push: v5 + learning rate 1e-3 -> 1e-4 linearly", "push_v17_lr_decay", "push_v5_obs_norm"),
-    ("Push: v5 acting on Q - 0.2 |a|^2", "push_v18_action_penalty", "push_v5_obs_norm"),
+    ("Push: v5 acting on Q - 0.2 ‖a‖²", "push_v18_action_penalty", "push_v5_obs_norm"),
 ]
 # Success rate the brief asks the headline runs to reach.
 TARGET_SUCCESS = 0.8

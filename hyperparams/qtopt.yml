@@ -92,18 +92,19 @@ PandaSlide-v3: &her-defaults
         c: 3.0
         lipschitz: 5.0
 
-# Issue 13's v5 recipe, PandaPickAndPlace-v3's below: PD data in a normal buffer, relabel_dones, the critics'
+# Issue 13's v18 recipe: PandaPickAndPlace-v3's below (v5: PD data in a normal buffer, relabel_dones, the critics'
 # inputs normalised by their running mean/std, acting on the mean of the Q-heads, offline pre-training, bounded fast
-# targets. Same settings as benchmarks/configs.py "push_v5_obs_norm" (tests/test_zoo.py checks that they agree);
-# n_timesteps counts online steps only.
-# success: 0.88 / 0.86 / 0.90 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.88), mean of the last
-#   three evaluations 0.92 / 0.853 / 0.887, first evaluation >= 0.8 at 70k / 55k / 50k env steps, 3011 / 2444 /
-#   2456 s per run on one core of a 2-core AMD EPYC beside another run (2026-12-20):
-#   python benchmarks/run.py --configs push_v5_obs_norm --seeds 0 1 2 --jobs 2
-# Against v3 (the previous entry, the same without the normalisation; 0.86 / 0.94 / 0.92): -0.03 at 150k (Welch
-#   p 0.39), last three +0.05 (p 0.24), mean of the evaluations from 75k on 0.85 against 0.76 (p 0.04), 0.8 first
-#   reached at 58k instead of 100k env steps (p 0.01). The paper's method (hyperparams/qtopt_paper.yml)
-#   0.82 / 0.88 / 0.84.
+# targets) with the acting CEM maximising Q(s, a) - 0.2 |a|^2 (action_penalty=0.2: of near-equal actions the gentler
+# one, against shoves that send the cube off the table). Same settings as benchmarks/configs.py
+# "push_v18_action_penalty" (tests/test_zoo.py checks that they agree); n_timesteps counts online steps only.
+# success: 0.96 / 0.96 / 0.98 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.967), mean of the last
+#   three evaluations 0.96 / 0.953 / 0.96, first evaluation >= 0.8 at 50k / 40k / 55k env steps, 2544 / 2333 / 2276 s
+#   per run on one core of a 2-core AMD EPYC beside another run (2026-12-20):
+#   python benchmarks/run.py --configs push_v18_action_penalty --seeds 0 1 2 --jobs 2
+# Against v5 (the previous entry, the same without the penalty; 0.88 / 0.86 / 0.90): +0.09 at 150k (Welch p 0.006),
+#   last three +0.07 (p 0.06), mean of the evaluations from 75k on 0.93 against 0.85 (p 0.006). The penalty was
+#   chosen on v5's trained models (held-out episodes); on PickAndPlace's it changed nothing, so that entry has none.
+#   The paper's method (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84.
 PandaPush-v3: &panda-object-recipe
   <<: *her-defaults
   n_timesteps: !!float 1.2e5
@@ -121,7 +122,7 @@ PandaPush-v3: &panda-object-recipe
     n_sampled_goal=4,
     relabel_dones=True,
   )"
-  policy_kwargs: "dict(net_arch=[256, 256], action_heads='mean', normalize_observations=True)"
+  policy_kwargs: "dict(net_arch=[256, 256], action_heads='mean', normalize_observations=True, action_penalty=0.2)"
   callback:
     - sb3_qtopt.PDExpertCallback:
         n_offline_steps: 30000
@@ -148,9 +149,10 @@ PandaPush-v3: &panda-object-recipe
 #   same without the normalisation; 0.90 / 0.92 / 0.80 / 0.90) +0.07 (p 0.09). The paper's method
 #   (hyperparams/qtopt_paper.yml: dynamic buffer + EBP): 0.76 / 0.88 / 0.82. README "Towards near-perfect success"
 #   has the rest.
-# The same settings as PandaPush-v3 above.
+# The same settings as PandaPush-v3 above, without its action penalty.
 PandaPickAndPlace-v3:
   <<: *panda-object-recipe
+  policy_kwargs: "dict(net_arch=[256, 256], action_heads='mean', normalize_observations=True)"
 
 # Two blocks, two goal markers: HGGGoalWrapper only moves panda-gym's single "target" marker, so
 # HER without HGG here (no HGGGoalWrapper, and no HGGCallback: the merge above would copy it).
