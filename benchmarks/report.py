@@ -32,7 +32,13 @@ GROUPS = {
         "pickplace_v5_obs_norm",
         "pickplace_tqc_her",
     ],
-    "headline_push": ["push_full_her", "push_v5_obs_norm", "push_v3_relabel_mean_heads", "push_tqc_her"],
+    "headline_push": [
+        "push_full_her",
+        "push_v18_action_penalty",
+        "push_v5_obs_norm",
+        "push_v3_relabel_mean_heads",
+        "push_tqc_her",
+    ],
     # First attempts: minimum over all four target heads (+ conservative penalty 0.1), tau 0.005 or 0.05.
     "pickplace_target_fix": [
         "pickplace_full_her",
