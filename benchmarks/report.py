@@ -23,6 +23,7 @@ from scipy import stats
 RESULTS = Path(__file__).parent / "results"
 GROUPS = {
     "headline_pickplace": [
+        "pickplace_v19_action_penalty",
         "pickplace_full_her",
         "pickplace_full_hgg",
         "pickplace_full_hgg_v0_unscaled_value",

@@ -103,7 +103,7 @@ PandaSlide-v3: &her-defaults
 #   python benchmarks/run.py --configs push_v18_action_penalty --seeds 0 1 2 --jobs 2
 # Against v5 (the previous entry, the same without the penalty; 0.88 / 0.86 / 0.90): +0.09 at 150k (Welch p 0.006),
 #   last three +0.07 (p 0.06), mean of the evaluations from 75k on 0.93 against 0.85 (p 0.006). The penalty was
-#   chosen on v5's trained models (held-out episodes); on PickAndPlace's it changed nothing, so that entry has none.
+#   chosen on v5's trained models (held-out episodes).
 #   The paper's method (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84.
 PandaPush-v3: &panda-object-recipe
   <<: *her-defaults
@@ -129,30 +129,19 @@ PandaPush-v3: &panda-object-recipe
     - sb3_qtopt.OfflinePretrainCallback:
         gradient_steps: 5000
 
-# Our best measured recipe (issue 13, "v5"): PD-expert offline data (30k steps, the paper's mixture) kept in a
-# normal buffer (HerHggReplayBuffer, offline and online data sampled uniformly, HER), HER-relabelled successes made
-# terminal as real ones are (relabel_dones=True), the critics' inputs (observation and goals) normalised by their
-# running mean/std and clipped at 5 (normalize_observations=True, the HER reference's normaliser), the acting CEM
-# (64 samples, 6 elites, 2 iterations) maximising the mean of the Q-heads, offline pre-training (5k gradient steps)
-# and bounded fast targets (tau 0.05, a lagged copy every 200 steps, targets clipped to [-1/(1-gamma), 0]). Same
-# settings as benchmarks/configs.py "pickplace_v5_obs_norm" (tests/test_zoo.py checks that they agree); n_timesteps
-# counts online steps only (30k offline + 120k online).
-# success: 0.94 / 0.96 / 0.94 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.947 +- 0.03, 95% CI;
-#   mean of the last three evaluations 0.94 / 0.927 / 0.96), first evaluation >= 0.8 at 70k / 55k / 45k env steps,
-#   2474 / 2566 / 2943 s per run on one core of a 2-core AMD EPYC beside another run (2026-12-20):
-#   python benchmarks/run.py --configs pickplace_v5_obs_norm --seeds 0 1 2 --jobs 2
-#   A fourth seed, run to 300k (python benchmarks/run.py --configs pickplace_v5_300k --seeds 3): 0.88 at 150k (last
-#   three 0.98 / 0.92 / 0.88; over four seeds 0.93 +- 0.06), 0.98 at 300k (last three 0.92 / 1.00 / 0.98).
-# Against v8 (the previous entry: v3 acting with a 256 / 10 / 3 search; 0.88 / 0.92 / 0.82): +0.07 at 150k
-#   (Welch p 0.12), mean of the evaluations from 75k on 0.92 / 0.92 / 0.92 against 0.81 / 0.84 / 0.80
-#   (p 0.01); against v3 (the
-#   same without the normalisation; 0.90 / 0.92 / 0.80 / 0.90) +0.07 (p 0.09). The paper's method
-#   (hyperparams/qtopt_paper.yml: dynamic buffer + EBP): 0.76 / 0.88 / 0.82. README "Towards near-perfect success"
-#   has the rest.
-# The same settings as PandaPush-v3 above, without its action penalty.
+# Issue 13's v19: the PandaPush-v3 recipe above (v5 + action_penalty=0.2) on PickAndPlace. Same settings as
+# benchmarks/configs.py "pickplace_v19_action_penalty" (tests/test_zoo.py checks that they agree); n_timesteps counts
+# online steps only (30k offline + 120k online).
+# success: 1.00 / 0.96 / 0.98 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.98), mean of the last
+#   three evaluations 0.973 / 0.967 / 0.94 (mean 0.96), first evaluation >= 0.8 at 60k / 45k / 50k env steps,
+#   3203 / 3154 / 2672 s per run on one core of a 2-core AMD EPYC beside one or two other runs (2026-12-20):
+#   python benchmarks/run.py --configs pickplace_v19_action_penalty --seeds 0 1 2 --jobs 2
+# Against v5 (the previous entry, the same without the penalty; 4 seeds 0.94 / 0.96 / 0.94 / 0.88): +0.05 at 150k
+#   (Welch p 0.06), last three +0.02 (p 0.17), mean of the evaluations from 75k on 0.94 against 0.92 (p 0.02). The
+#   paper's method (hyperparams/qtopt_paper.yml: dynamic buffer + EBP): 0.76 / 0.88 / 0.82. README "Towards
+#   near-perfect success" has the rest.
 PandaPickAndPlace-v3:
   <<: *panda-object-recipe
-  policy_kwargs: "dict(net_arch=[256, 256], action_heads='mean', normalize_observations=True)"
 
 # Two blocks, two goal markers: HGGGoalWrapper only moves panda-gym's single "target" marker, so
 # HER without HGG here (no HGGGoalWrapper, and no HGGCallback: the merge above would copy it).

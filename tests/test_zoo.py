@@ -682,7 +682,7 @@ def test_yml_entry_builds(file, env_id):
 @pytest.mark.parametrize(
     ("file", "env_id", "config"),
     [
-        ("qtopt.yml", "PandaPickAndPlace-v3", "pickplace_v5_obs_norm"),
+        ("qtopt.yml", "PandaPickAndPlace-v3", "pickplace_v19_action_penalty"),
         ("qtopt.yml", "PandaPush-v3", "push_v18_action_penalty"),
         ("qtopt_paper.yml", "PandaPickAndPlace-v3", "pickplace_full_her"),
         ("qtopt_paper.yml", "PandaPush-v3", "push_full_her"),
