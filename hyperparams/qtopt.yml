@@ -92,7 +92,7 @@ PandaSlide-v3: &her-defaults
         c: 3.0
         lipschitz: 5.0
 
-# Issue 13's v18 recipe: PandaPickAndPlace-v3's below (v5: PD data in a normal buffer, relabel_dones, the critics'
+# Issue 13's v18 recipe, also PandaPickAndPlace-v3's below (v19): v5 (PD data in a normal buffer, relabel_dones, the critics'
 # inputs normalised by their running mean/std, acting on the mean of the Q-heads, offline pre-training, bounded fast
 # targets) with the acting CEM maximising Q(s, a) - 0.2 |a|^2 (action_penalty=0.2: of near-equal actions the gentler
 # one, against shoves that send the cube off the table). Same settings as benchmarks/configs.py
