@@ -298,6 +298,14 @@ EXPERIMENTS: dict[str, Experiment] = {
         BUDGET,
         {"policy_kwargs": {**V5_MODEL_KWARGS["policy_kwargs"], "action_penalty": 0.2}},
         "v5 acting on Q(s, a) - 0.2 |a|^2",
+        same_run_as="pickplace_v19_300k",
+    ),
+    # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
+    "pickplace_v19_300k": relabelled(
+        PICK,
+        2 * BUDGET,
+        {"policy_kwargs": {**V5_MODEL_KWARGS["policy_kwargs"], "action_penalty": 0.2}},
+        "v19 recipe run to 300k env steps",
     ),
     # v13's recipe on Push, against v3's (the zoo's Push entry until v5).
     "push_v13_target_cem": relabelled(

@@ -85,7 +85,7 @@ GROUPS = {
         "push_v18_action_penalty",
         "push_tqc_her",
     ],
-    "pickplace_300k": ["pickplace_v5_300k", "pickplace_v3_300k", "pickplace_normal_her"],
+    "pickplace_300k": ["pickplace_v19_300k", "pickplace_v5_300k", "pickplace_v3_300k", "pickplace_normal_her"],
     # Issue 12: the same recipe through distributed.learn (1 collector + 1 updater) and through model.learn.
     "pickplace_distributed": ["pickplace_v3_distributed", "pickplace_v3_relabel_mean_heads"],
     "fig8": ["fig8_30k", "fig8_10k"],
