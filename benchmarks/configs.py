@@ -89,6 +89,8 @@ V3_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[256, 256], a
 # v3 with the critics' inputs (observation and goals) normalised by their running mean/std, clipped at 5 (the
 # zoo's PandaPickAndPlace-v3 and PandaPush-v3 entries).
 V5_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs={**V3_MODEL_KWARGS["policy_kwargs"], "normalize_observations": True})
+# v5 acting on Q(s, a) - 0.2 |a|^2 (the zoo's PandaPush-v3 and PandaPickAndPlace-v3 entries: v18 / v19).
+V18_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs={**V5_MODEL_KWARGS["policy_kwargs"], "action_penalty": 0.2})
 # v3 acting with a wider CEM search (the zoo's PandaPickAndPlace-v3 entry until v5).
 V8_MODEL_KWARGS: dict[str, Any] = dict(
     policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", cem_samples=256, cem_elites=10, cem_iterations=3)
@@ -296,7 +298,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "pickplace_v19_action_penalty": relabelled(
         PICK,
         BUDGET,
-        {"policy_kwargs": {**V5_MODEL_KWARGS["policy_kwargs"], "action_penalty": 0.2}},
+        V18_MODEL_KWARGS,
         "v5 acting on Q(s, a) - 0.2 |a|^2",
         same_run_as="pickplace_v19_300k",
     ),
@@ -304,7 +306,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "pickplace_v19_300k": relabelled(
         PICK,
         2 * BUDGET,
-        {"policy_kwargs": {**V5_MODEL_KWARGS["policy_kwargs"], "action_penalty": 0.2}},
+        V18_MODEL_KWARGS,
         "v19 recipe run to 300k env steps",
     ),
     # v13's recipe on Push, against v3's (the zoo's Push entry until v5).
@@ -337,7 +339,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     "push_v18_action_penalty": relabelled(
         PUSH,
         BUDGET,
-        {"policy_kwargs": {**V5_MODEL_KWARGS["policy_kwargs"], "action_penalty": 0.2}},
+        V18_MODEL_KWARGS,
         "Push, v5 acting on Q(s, a) - 0.2 |a|^2 (gentler pushes)",
     ),
     "push_v6_utd2_distributed": utd2_distributed(
