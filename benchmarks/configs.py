@@ -341,7 +341,10 @@ EXPERIMENTS: dict[str, Experiment] = {
         BUDGET,
         V18_MODEL_KWARGS,
         "Push, v5 acting on Q(s, a) - 0.2 |a|^2 (gentler pushes)",
+        same_run_as="push_v18_300k",
     ),
+    # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
+    "push_v18_300k": relabelled(PUSH, 2 * BUDGET, V18_MODEL_KWARGS, "Push, v18 recipe run to 300k env steps"),
     "push_v6_utd2_distributed": utd2_distributed(
         PUSH, V3_MODEL_KWARGS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
     ),

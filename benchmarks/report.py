@@ -86,6 +86,7 @@ GROUPS = {
         "push_tqc_her",
     ],
     "pickplace_300k": ["pickplace_v19_300k", "pickplace_v5_300k", "pickplace_v3_300k", "pickplace_normal_her"],
+    "push_300k": ["push_v18_300k", "push_v5_obs_norm"],
     # Issue 12: the same recipe through distributed.learn (1 collector + 1 updater) and through model.learn.
     "pickplace_distributed": ["pickplace_v3_distributed", "pickplace_v3_relabel_mean_heads"],
     "fig8": ["fig8_30k", "fig8_10k"],
