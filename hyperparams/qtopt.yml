@@ -105,7 +105,8 @@ PandaSlide-v3: &her-defaults
 #   last three +0.07 (p 0.06), mean of the evaluations from 75k on 0.93 against 0.85 (p 0.006). The penalty was
 #   chosen on v5's trained models (held-out episodes).
 #   The paper's method (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84. A fourth seed (push_v18_300k seed 3, cut at
-#   150k): 0.96, last three 0.96 / 0.96 / 0.96, 2949 s.
+#   150k): 0.96, last three 0.96 / 0.96 / 0.96, 2949 s. Run on to 300k env steps (n_timesteps 2.7e5): 0.98, the
+#   evaluations from 205k on 0.99 on average, 6250 s (push_v18_300k seed 3).
 PandaPush-v3: &panda-object-recipe
   <<: *her-defaults
   n_timesteps: !!float 1.2e5
@@ -136,7 +137,7 @@ PandaPush-v3: &panda-object-recipe
 # success: 1.00 / 0.96 / 0.98 / 1.00 at 150k env steps (seeds 0 / 1 / 2 / 3, 50 test episodes; mean 0.985), mean of
 #   the last three evaluations 0.973 / 0.967 / 0.94 / 0.98 (mean 0.965), first evaluation >= 0.8 at 60k / 45k / 50k /
 #   50k env steps, 3203 / 3154 / 2672 / 3027 s per run on one core of a 2-core AMD EPYC beside one or two other runs
-#   (2026-12-20; seed 3 is pickplace_v19_300k cut at 150k):
+#   (2026-12-20; seed 3 is pickplace_v19_300k cut at 150k; run on to 300k: 0.98, from 205k on 0.99 on average, 6377 s):
 #   python benchmarks/run.py --configs pickplace_v19_action_penalty --seeds 0 1 2 --jobs 2
 # Against v5 (the previous entry, the same without the penalty; 4 seeds 0.94 / 0.96 / 0.94 / 0.88): +0.06 at 150k
 #   (Welch p 0.04), last three +0.03 (p 0.06), mean of the evaluations from 75k on 0.945 against 0.916 (p 0.002). The
