@@ -97,16 +97,15 @@ PandaSlide-v3: &her-defaults
 # targets) with the acting CEM maximising Q(s, a) - 0.2 |a|^2 (action_penalty=0.2: of near-equal actions the gentler
 # one, against shoves that send the cube off the table). Same settings as benchmarks/configs.py
 # "push_v18_action_penalty" (tests/test_zoo.py checks that they agree); n_timesteps counts online steps only.
-# success: 0.96 / 0.96 / 0.98 at 150k env steps (seeds 0 / 1 / 2, 50 test episodes; mean 0.967), mean of the last
-#   three evaluations 0.96 / 0.953 / 0.96, first evaluation >= 0.8 at 50k / 40k / 55k env steps, 2544 / 2333 / 2276 s
-#   per run on one core of a 2-core AMD EPYC beside another run (2026-12-20):
+# success: 0.96 / 0.96 / 0.98 / 0.96 at 150k env steps (seeds 0 / 1 / 2 / 3, 50 test episodes; mean 0.965), mean of
+#   the last three evaluations 0.96 / 0.953 / 0.96 / 0.96, first evaluation >= 0.8 at 50k / 40k / 55k / 45k env steps,
+#   2544 / 2333 / 2276 / 2949 s per run on one core of a 2-core AMD EPYC beside another run (2026-12-20; seed 3 is
+#   push_v18_300k cut at 150k; run on to 300k, n_timesteps 2.7e5: 0.98, from 205k on 0.99 on average, 6250 s):
 #   python benchmarks/run.py --configs push_v18_action_penalty --seeds 0 1 2 --jobs 2
-# Against v5 (the previous entry, the same without the penalty; 0.88 / 0.86 / 0.90): +0.09 at 150k (Welch p 0.006),
+# Against v5 (the previous entry, the same without the penalty; 0.88 / 0.86 / 0.90): +0.08 at 150k (Welch p 0.009),
 #   last three +0.07 (p 0.06), mean of the evaluations from 75k on 0.93 against 0.85 (p 0.006). The penalty was
 #   chosen on v5's trained models (held-out episodes).
-#   The paper's method (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84. A fourth seed (push_v18_300k seed 3, cut at
-#   150k): 0.96, last three 0.96 / 0.96 / 0.96, 2949 s. Run on to 300k env steps (n_timesteps 2.7e5): 0.98, the
-#   evaluations from 205k on 0.99 on average, 6250 s (push_v18_300k seed 3).
+#   The paper's method (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84.
 PandaPush-v3: &panda-object-recipe
   <<: *her-defaults
   n_timesteps: !!float 1.2e5
