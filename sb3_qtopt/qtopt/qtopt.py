@@ -531,7 +531,6 @@ class QTOpt(OffPolicyAlgorithm):
         polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
         if self._n_updates % self.lagged_target_interval == 0:
             self.critic_lagged.load_state_dict(self.critic_target.state_dict())
-        self.policy.update_acting_snapshots(self._n_updates)
         stats.update(critic_loss=critic_loss.item(), q_mean=current_q[0].mean().item(), target_q_mean=target_q.mean().item())
         return stats
 
