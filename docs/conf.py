@@ -1,0 +1,37 @@
+"""Sphinx configuration of the sb3-qtopt documentation (``python -m sphinx -W -b html docs docs/_build/html``)."""
+
+import importlib.util
+import os
+import sys
+
+# The package is imported from the checkout, installed or not.
+sys.path.insert(0, os.path.abspath(".."))
+sys.path.insert(0, os.path.abspath("_ext"))
+
+from sb3_qtopt.version import __version__  # noqa: E402
+
+project = "sb3-qtopt"
+author = "the sb3-qtopt developers"
+copyright = "the sb3-qtopt developers"
+version = release = __version__
+
+extensions = [
+    "myst_parser",
+    "sphinx.ext.autodoc",
+    "sphinx.ext.viewcode",
+    "sb3_api",
+]
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+exclude_patterns = ["_build", "Thumbs.db", ".DS_Store"]
+
+myst_enable_extensions = ["colon_fence", "deflist"]
+myst_heading_anchors = 3
+
+html_theme = "sphinx_rtd_theme"
+html_title = f"sb3-qtopt {release}"
+
+autodoc_default_options = {"member-order": "bysource"}
+autodoc_typehints = "description"
+autodoc_class_signature = "separated"
+# Optional dependencies: the API pages build without them (their modules import them lazily or at the top).
+autodoc_mock_imports = [name for name in ("ray", "minari", "gymnasium_robotics", "mujoco") if importlib.util.find_spec(name) is None]
