@@ -222,7 +222,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
     "pickplace_v5_300k": relabelled(PICK, 2 * BUDGET, V5_MODEL_KWARGS, "v5 recipe run to 300k env steps"),
     # Twice the gradient steps per env step; through distributed.learn (1 collector + 1 updater) its wall time on
-    # 2 cores is about a synchronous v3 run's on one (docs/distributed.md, run 8: 2.1x the env steps/s).
+    # 2 cores is about a synchronous v3 run's on one (docs/lab/distributed.md, run 8: 2.1x the env steps/s).
     "pickplace_v6_utd2_distributed": utd2_distributed(
         PICK, V3_MODEL_KWARGS, "v3 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
     ),
@@ -388,7 +388,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     # Fig. 8
     "fig8_30k": Experiment(PICK, ABLATION_BUDGET, description="30k offline steps", same_run_as="pickplace_full_her"),
     "fig8_10k": Experiment(PICK, ABLATION_BUDGET, offline_steps=10_000, description="10k offline steps"),
-    # gymnasium-robotics Fetch tasks (MuJoCo, docs/fetch.md): the headline settings against TQC + HER
+    # gymnasium-robotics Fetch tasks (MuJoCo, docs/guide/fetch.md): the headline settings against TQC + HER
     "fetch_pickplace_full_her": Experiment(FETCH_PICK, BUDGET, description="Fetch: PD 30k + dynamic buffer + HER + EBP"),
     "fetch_pickplace_full_hgg": Experiment(
         FETCH_PICK, BUDGET, hgg=True, description="Fetch: PD 30k + dynamic buffer + HGG + EBP"

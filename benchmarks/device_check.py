@@ -5,7 +5,7 @@ CEM 16x1) on a buffer of random PickAndPlace transitions; milliseconds per synch
 gradient step), per target batch and per gradient step, on the CPU (one thread) and on CUDA when there is one; the
 same at batch 1024. Part ``scaling``: ``distributed.learn`` with 1, 2, 4 and 8 collectors (and as many updaters, at
 most 4), learner on CUDA when there is one; env steps/s, the update-to-data ratio and each role's busy rate. Meant for
-a lent device machine (``docs/distributed.md``); on a laptop it runs too, slowly.
+a lent device machine (``docs/guide/distributed.md``); on a laptop it runs too, slowly.
 
 Example::
 

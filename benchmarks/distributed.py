@@ -4,7 +4,7 @@ Same task, networks, batch, buffer and update-to-data ratio (the headline's QTOp
 ``benchmarks/configs.py``, with a HerHggReplayBuffer and no PD data: the throughput of the online phase). The
 distributed run goes twice: with the default ``label_while_waiting=True`` and with the learner waiting for the
 updater's targets. Also times each role's unit of work in this process and counts each process's CPU seconds, for
-the scaling model of ``docs/distributed.md``. Writes
+the scaling model of ``docs/guide/distributed.md``. Writes
 ``benchmarks/results/distributed.json``.
 
 Example::

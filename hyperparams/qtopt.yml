@@ -158,7 +158,7 @@ PandaStack-v3:
   )"
   callback: []
 
-# gymnasium-robotics Fetch tasks (MuJoCo; pip install 'sb3-qtopt[fetch]', docs/fetch.md). rl-zoo3 does not
+# gymnasium-robotics Fetch tasks (MuJoCo; pip install 'sb3-qtopt[fetch]', docs/guide/fetch.md). rl-zoo3 does not
 # import gymnasium_robotics itself: add `--gym-packages gymnasium_robotics`, e.g.
 #   python -m rl_zoo3.train --algo qtopt --env FetchReach-v4 --gym-packages gymnasium_robotics
 # No SeededResetWrapper: the Fetch envs keep their seeded generator across resets (gymnasium's np_random), so
@@ -195,7 +195,7 @@ FetchReach-v4:
 # mixture, the dynamic buffer with EBP and HER, offline pre-training, bounded fast targets); the Fetch PD experts
 # (sb3_qtopt.experts.controllers.fetch_*) succeed in 100% of pure-expert episodes. Same settings as
 # benchmarks/configs.py "fetch_push_full_her" / "fetch_pickplace_full_her".
-# success: not measured at full length (headline runs: docs/fetch.md).
+# success: not measured at full length (headline runs: docs/results.md).
 # HGG instead of pure HER: env_wrapper sb3_qtopt.HGGGoalWrapper plus an sb3_qtopt.HGGCallback after the
 # PDExpertCallback (benchmarks/configs.py "fetch_pickplace_full_hgg").
 FetchPush-v4: &fetch-object-defaults

@@ -188,13 +188,13 @@ def test_loaded_buffer_is_not_filled_again(tmp_path):
 
 
 def docs_example() -> str:
-    text = (Path(__file__).parent.parent / "docs" / "experts.md").read_text()
+    text = (Path(__file__).parent.parent / "docs" / "guide" / "experts.md").read_text()
     return re.search(r"<!-- example: own expert -->\n```python\n(.*?)```", text, re.S).group(1)
 
 
 @pytest.mark.slow
 def test_docs_example_runs(capsys):
-    exec(compile(docs_example(), "docs/experts.md", "exec"), {})
+    exec(compile(docs_example(), "docs/guide/experts.md", "exec"), {})
     mean_reward = float(re.search(r"mean episode reward: (-?\d+)", capsys.readouterr().out).group(1))
     assert mean_reward > -600  # random actions score about -1200, the expert about -150
 

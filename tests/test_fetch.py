@@ -108,7 +108,7 @@ def test_layout_matches_the_env(env_id):
 # ---------------------------------------------------------------------------------------------- experts
 @pytest.mark.parametrize(("env_id", "bound"), [("FetchReach-v4", 1.0), ("FetchPush-v4", 0.85), (PICK, 0.85)])
 def test_expert_success(env_id, bound):
-    # 100% over 100 episodes (docs/fetch.md); a few episodes here
+    # 100% over 100 episodes (docs/guide/fetch.md); a few episodes here
     result = evaluate_pd_controller(env_id, n_episodes=8, seed=0, n_envs=4)
     assert result["success_rate"] >= bound, result
 

@@ -41,7 +41,7 @@ def ensure_gymnasium_robotics_registered(env_id: str | None = None) -> None:
     except ImportError as error:
         raise ImportError(
             f"{env_id or 'The Fetch tasks'} need gymnasium-robotics and MuJoCo: pip install 'sb3-qtopt[fetch]' "
-            f"(gymnasium-robotics 1.4.x with mujoco >= 3.3.7, < 3.12; see docs/fetch.md). Import failed: {error}"
+            f"(gymnasium-robotics 1.4.x with mujoco >= 3.3.7, < 3.12; see docs/guide/fetch.md). Import failed: {error}"
         ) from error
     gym.register_envs(gymnasium_robotics)
 

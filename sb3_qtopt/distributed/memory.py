@@ -19,7 +19,7 @@ def keep_freed_heap() -> bool:
     Make glibc keep freed heap memory in this process (idempotent; a no-op where the C library has no ``mallopt``).
 
     With glibc's adaptive thresholds a Ray actor gave its heap back to the OS after every Bellman-updater batch and
-    faulted the batch's temporaries in again the next time (kernel time measured in docs/distributed.md). Fixed
+    faulted the batch's temporaries in again the next time (kernel time measured in docs/lab/distributed.md). Fixed
     thresholds stop that at the cost of keeping up to ``TRIM_THRESHOLD_BYTES`` of freed memory mapped.
 
     :return: Whether both settings were applied.

@@ -73,7 +73,7 @@ def hgg_value_in_distance_units(values: np.ndarray, gamma: float, diameter: floa
     Rescale values ``V`` of a ``{-1, 0}`` reward to distance units for the matching cost: ``V (1 - gamma) D``.
 
     ``V`` lies in ``[-1 / (1 - gamma), 0]`` and goal distances in ``[0, D]``; used raw, the value term outweighs
-    every distance (``docs/design_notes.md``). Ren et al.'s code applies the same scaling.
+    every distance (``docs/developer/design_notes.md``). Ren et al.'s code applies the same scaling.
 
     :param values: Values ``V(s0, g)``.
     :param gamma: Discount factor of the values.

@@ -151,7 +151,7 @@ class QTOpt(OffPolicyAlgorithm):
     :param target_cem_elites: Alias of ``policy_kwargs["target_cem_elites"]`` (``None``: the policy's default).
     :param target_cem_iterations: Alias of ``policy_kwargs["target_cem_iterations"]`` (``None``: the policy's default).
     :param next_action_candidates: Score the buffer's stored next action as one more target-CEM candidate.
-    :param conservative_weight: Weight of the conservative (CQL-style) penalty, 0 for plain QT-Opt (docs/design_notes.md).
+    :param conservative_weight: Weight of the conservative (CQL-style) penalty, 0 for plain QT-Opt (see the design notes).
     :param conservative_samples: Random actions per state for the conservative penalty.
     :param target_bounds: Optional ``(low, high)`` clip of the TD targets, e.g. ``(-1 / (1 - gamma), 0)`` for a -1/0 reward.
     :param policy_kwargs: Additional arguments to be passed to the policy on creation.
