@@ -403,7 +403,7 @@ def learn(
     Train a QTOpt model with asynchronous collectors and Bellman updaters on Ray (QT-Opt's distributed design).
 
     The model is trained in place and returned; ``save()``, ``load()`` and ``predict()`` work afterwards as after
-    ``model.learn()``. Design, guarantees and measurements: ``docs/distributed.md``.
+    ``model.learn()``. Design, guarantees and measurements: ``docs/guide/distributed.md``.
 
     :param model: A QTOpt model built with one env.
     :param total_timesteps: Env steps to add to the replay buffer.
