@@ -1,4 +1,4 @@
-"""The critic options of QTOptPolicy: layer_norm, action_heads, normalize_observations, acting snapshots."""
+"""The critic options of QTOptPolicy: action_heads, normalize_observations, action_penalty; the removed ones."""
 
 import warnings
 
@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 from envs import PointGoalEnv
+from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_file
 from torch import nn
 
 from sb3_qtopt import HerHggReplayBuffer, QTOpt
@@ -74,14 +75,6 @@ def test_normalize_observations_trains_targets_and_survives_save_load(tmp_path):
     loaded_normalizer = loaded.critic.features_extractor.normalizer
     assert th.equal(loaded_normalizer.running_mean, normalizer.running_mean)
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], action)
-
-
-def test_layer_norm_follows_every_hidden_layer():
-    model = point_model(layer_norm=True)
-    for critic in (model.critic, model.critic_target, model.critic_lagged):
-        for q_net in critic.q_networks:
-            kinds = [type(layer) for layer in q_net]
-            assert kinds == [nn.Linear, nn.LayerNorm, nn.ReLU, nn.Linear, nn.LayerNorm, nn.ReLU, nn.Linear]
 
 
 def action_linear_head(n_features: int, weights: list[float]) -> nn.Sequential:
@@ -215,87 +208,45 @@ def test_action_penalty_is_checked_where_given():
     assert "action_penalty" not in model.policy_kwargs
 
 
-def test_acting_snapshots_are_averaged_with_the_online_critic_once_taken():
-    model = point_model(acting_snapshots=1, action_heads="mean")
-    set_heads(model.critic, [[-1.0, 0.0], [-1.0, 0.0]])  # the online critic wants a0 = -1
-    snapshot = model.policy.critic_snapshots.critics[0]
-    set_heads(snapshot, [[3.0, 0.0], [3.0, 0.0]])  # the snapshot slot wants +1, and outweighs it in the mean
-    obs = model.get_env().reset()
-    # No snapshot taken yet: the slot is not used
-    assert model.predict(obs, deterministic=True)[0][0, 0] < -0.8
-    model.policy.critic_snapshots.n_taken.fill_(1)
-    assert model.predict(obs, deterministic=True)[0][0, 0] > 0.8
+def with_saved_policy_kwargs(path, **policy_kwargs) -> None:
+    """Rewrite a saved model as an older sb3-qtopt saved it, with these options in its policy_kwargs."""
+    data, params, variables = load_from_zip_file(path)
+    data["policy_kwargs"] = {**data["policy_kwargs"], **policy_kwargs}
+    save_to_zip_file(path, data=data, params=params, pytorch_variables=variables)
 
 
-def test_snapshots_can_be_kept_to_deterministic_actions(tmp_path):
-    point_model(acting_snapshots=1, action_heads="mean", explore_with_snapshots=False).save(tmp_path / "model")
-    model = QTOpt.load(tmp_path / "model", env=PointGoalEnv(episode_length=10))
-    assert model.policy.explore_with_snapshots is False
-    model.exploration_epsilon = 0.0  # exploratory actions are then the CEM's own, with fresh noise
-    set_heads(model.critic, [[-1.0, 0.0], [-1.0, 0.0]])
-    set_heads(model.policy.critic_snapshots.critics[0], [[3.0, 0.0], [3.0, 0.0]])
-    model.policy.critic_snapshots.n_taken.fill_(1)
-    obs = model.get_env().reset()
-    assert model.predict(obs, deterministic=True)[0][0, 0] > 0.8  # evaluation: the snapshot outweighs the critic
-    assert model.predict(obs, deterministic=False)[0][0, 0] < -0.8  # collection: the online critic alone
-
-
-def test_acting_snapshots_follow_the_gradient_steps_and_survive_save_load(tmp_path):
-    model = point_model(acting_snapshots=2, acting_snapshot_interval=20)
+def test_a_model_saved_with_the_removed_options_at_their_defaults_still_loads(tmp_path):
+    model = point_model()
     model.learn(100)
-    model.train(gradient_steps=20 - model._n_updates % 20, batch_size=model.batch_size)
-    snapshots = model.policy.critic_snapshots
-    assert model._n_updates % 20 == 0 and int(snapshots.n_taken) == model._n_updates // 20 >= 3
-    newest = snapshots.critics[(int(snapshots.n_taken) - 1) % 2]
-    older = snapshots.critics[int(snapshots.n_taken) % 2]
-    critic_state = model.critic.state_dict()
-    assert all(th.equal(newest.state_dict()[name], tensor) for name, tensor in critic_state.items())
-    assert not all(th.equal(older.state_dict()[name], tensor) for name, tensor in critic_state.items())
-    assert not any(parameter.requires_grad for parameter in snapshots.parameters())
-
     env = PointGoalEnv(episode_length=10)
-    observations = [env.reset(seed=seed)[0] for seed in range(8)]
+    observations = [env.reset(seed=seed)[0] for seed in range(4)]
     actions = [model.predict(obs, deterministic=True)[0] for obs in observations]
-    model.save(tmp_path / "model")
-    loaded = QTOpt.load(tmp_path / "model", env=PointGoalEnv(episode_length=10))
-    assert loaded.policy.acting_snapshot_interval == 20
-    assert int(loaded.policy.critic_snapshots.n_taken) == int(snapshots.n_taken)
+    model.save(tmp_path / "model.zip")
+    old_defaults = dict(layer_norm=False, acting_snapshots=0, acting_snapshot_interval=5000, explore_with_snapshots=True)
+    with_saved_policy_kwargs(tmp_path / "model.zip", **old_defaults)
+    loaded = QTOpt.load(tmp_path / "model.zip", env=PointGoalEnv(episode_length=10))
     for obs, action in zip(observations, actions, strict=True):
         np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], action)
+    loaded.learn(20)  # and trains on
 
 
-def test_collectors_policy_copy_acts_with_the_snapshots():
-    from sb3_qtopt.distributed.weights import PolicySpec, load_snapshot, policy_snapshot
+@pytest.mark.parametrize("name, value", [("acting_snapshots", 2), ("layer_norm", True)])
+def test_a_model_saved_with_a_removed_option_in_use_fails_naming_it(tmp_path, name, value):
+    point_model().save(tmp_path / "model.zip")
+    with_saved_policy_kwargs(tmp_path / "model.zip", **{name: value})
+    with pytest.raises(ValueError, match=f"saved with {name}={value}, which sb3-qtopt removed after 0.1.0"):
+        QTOpt.load(tmp_path / "model.zip", env=PointGoalEnv(episode_length=10))
 
-    model = point_model(acting_snapshots=1, acting_snapshot_interval=10)
-    model.learn(100)
-    assert int(model.policy.critic_snapshots.n_taken) >= 1
-    # A snapshot far from the online critic (random weights), so that acting without it differs
-    th.manual_seed(1)
-    with th.no_grad():
-        for parameter in model.policy.critic_snapshots.parameters():
-            parameter.normal_()
-    spec = PolicySpec.of(model.policy)
-    copy = spec.build()
-    load_snapshot(copy, policy_snapshot(model))
-    without = PolicySpec(spec.policy_class, {**spec.kwargs, "acting_snapshots": 0}).build()
-    load_snapshot(without, {"critic": model.critic.state_dict()})
-    env = PointGoalEnv(episode_length=10)
-    differs = []
-    for seed in range(8):
-        obs, _ = env.reset(seed=seed)
-        action = model.predict(obs, deterministic=True)[0]
-        np.testing.assert_array_equal(copy.predict(obs, deterministic=True)[0], action)
-        differs.append(not np.array_equal(without.predict(obs, deterministic=True)[0], action))
-    assert any(differs)
+
+def test_an_unknown_policy_option_is_a_type_error():
+    with pytest.raises(TypeError, match="unexpected keyword argument 'layer_norms'"):
+        point_model(layer_norms=True)
 
 
 @pytest.mark.parametrize(
     "kwargs, name",
     [
         (dict(acting_snapshots=-1), "acting_snapshots"),
-        (dict(acting_snapshot_interval=0), "acting_snapshot_interval"),
-        (dict(explore_with_snapshots="no"), "explore_with_snapshots"),
         (dict(layer_norm=1), "layer_norm"),
         (dict(normalize_observations="yes"), "normalize_observations"),
     ],

@@ -66,18 +66,15 @@ def target_snapshot(model: QTOpt) -> dict[str, StateDict]:
 def policy_snapshot(model: QTOpt) -> dict[str, StateDict]:
     """
     :param model: The learner's model.
-    :return: What a collector needs to act: the online critic's weights (and the acting snapshots', if any).
+    :return: What a collector needs to act: the online critic's weights.
     """
-    snapshot = {"critic": cpu_state(model.critic)}
-    if model.policy.critic_snapshots is not None:
-        snapshot["critic_snapshots"] = cpu_state(model.policy.critic_snapshots)
-    return snapshot
+    return {"critic": cpu_state(model.critic)}
 
 
 def load_snapshot(policy: QTOptPolicy, snapshot: dict[str, StateDict]) -> None:
     """
     :param policy: An actor's policy copy.
-    :param snapshot: Weights by network name (``critic``, ``critic_snapshots``, ``critic_target``, ``critic_lagged``).
+    :param snapshot: Weights by network name (``critic``, ``critic_target``, ``critic_lagged``).
     """
     for name, state in snapshot.items():
         getattr(policy, name).load_state_dict(state)

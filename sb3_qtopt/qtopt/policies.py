@@ -3,7 +3,6 @@
 import dataclasses
 import functools
 import warnings
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -22,7 +21,6 @@ from torch import nn
 from sb3_qtopt.common.checks import check_bool, check_float, check_int
 from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize, q_values_of_action_samples
 from sb3_qtopt.qtopt.normalization import NormalizedExtractor
-from sb3_qtopt.qtopt.snapshots import CriticSnapshots
 
 
 def critic_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
@@ -50,6 +48,37 @@ def critic_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[i
 
 ACTION_HEADS = ("first", "mean", "min")
 
+# Options that the policy had up to sb3-qtopt 0.1.0, with the value that left the policy as it is now. A model saved
+# with that value still loads (the value is ignored); any other value is refused, since the policy it describes no
+# longer exists.
+REMOVED_OPTIONS: dict[str, Any] = {
+    "layer_norm": False,
+    "acting_snapshots": 0,
+    "acting_snapshot_interval": 5000,
+    "explore_with_snapshots": True,
+}
+
+
+def check_removed_options(options: dict[str, Any]) -> None:
+    """
+    Accept the removed options of an older saved model where they keep their old default, refuse them otherwise.
+
+    :param options: Keyword arguments that ``QTOptPolicy`` does not take.
+    :raises ValueError: For a removed option with another value than its old default.
+    :raises TypeError: For an option the policy never had.
+    """
+    for name in options:
+        if name not in REMOVED_OPTIONS:
+            raise TypeError(f"QTOptPolicy.__init__() got an unexpected keyword argument {name!r}")
+    for name, value in options.items():
+        # interval and exploration flag only mattered with snapshots: any value is harmless without them
+        harmless = name in ("acting_snapshot_interval", "explore_with_snapshots") and not options.get("acting_snapshots")
+        if value != REMOVED_OPTIONS[name] and not harmless:
+            raise ValueError(
+                f"This model was saved with {name}={value!r}, which sb3-qtopt removed after 0.1.0 (its results did "
+                f"not support it); load it with the sb3-qtopt version that saved it, or train again without {name}"
+            )
+
 
 @functools.lru_cache
 def native_bfloat16(device: th.device) -> bool:
@@ -65,21 +94,6 @@ def native_bfloat16(device: th.device) -> bool:
     if device.type == "cpu":
         return bool(th.cpu._is_avx512_bf16_supported() or th.cpu._is_amx_tile_supported())
     return False
-
-
-def with_layer_norm(q_net: nn.Sequential) -> nn.Sequential:
-    """
-    :param q_net: An SB3 MLP ``Linear, act, Linear, act, ..., Linear``.
-    :return: The same layers with a ``LayerNorm`` after each hidden ``Linear`` (the first module stays the
-        ``Linear`` on ``[features, action]``, which the batched CEM scoring splits).
-    """
-    layers: list[nn.Module] = []
-    linears = [module for module in q_net if isinstance(module, nn.Linear)]
-    for module in q_net:
-        layers.append(module)
-        if isinstance(module, nn.Linear) and module is not linears[-1]:
-            layers.append(nn.LayerNorm(module.out_features))
-    return nn.Sequential(*layers)
 
 
 class QTOptPolicy(BasePolicy):
@@ -111,15 +125,9 @@ class QTOptPolicy(BasePolicy):
     :param target_cem_iterations: CEM iterations for the Bellman targets (``None``: ``cem_iterations``).
     :param target_cem_bfloat16: Score the target CEM samples under bfloat16 autocast (the chosen value stays float32);
         ``None``: where the device computes bfloat16 natively (see :func:`native_bfloat16`).
-    :param layer_norm: Put a LayerNorm after every hidden linear layer of the Q-networks (as RLPD does).
     :param action_heads: Which online Q-heads the acting CEM maximises: ``"first"``, their ``"mean"`` or ``"min"``.
     :param normalize_observations: Normalise the critics' inputs (observation and goals) by their running mean and
         std, clipped to ``[-5, 5]``, as the HER reference code does.
-    :param acting_snapshots: Frozen earlier copies of the online critic whose Q-values the acting CEM averages with
-        the online critic's (0: act on the online critic alone).
-    :param acting_snapshot_interval: Gradient steps between two snapshots (the newest replaces the oldest).
-    :param explore_with_snapshots: Whether exploratory actions (data collection) act on the snapshots too; ``False``:
-        only deterministic ones (evaluation, deployment) do.
     :param action_penalty: The acting CEM maximises ``Q(s, a) - action_penalty * |a|^2``, so that of near-equal
         actions the gentler one is taken (0: the plain argmax); the Bellman targets keep the plain one.
     """
@@ -150,14 +158,12 @@ class QTOptPolicy(BasePolicy):
         target_cem_elites: int | None = 4,
         target_cem_iterations: int | None = 1,
         target_cem_bfloat16: bool | None = None,
-        layer_norm: bool = False,
         action_heads: str = "first",
         normalize_observations: bool = False,
-        acting_snapshots: int = 0,
-        acting_snapshot_interval: int = 5000,
-        explore_with_snapshots: bool = True,
         action_penalty: float = 0.0,
+        **removed_options: Any,
     ):
+        check_removed_options(removed_options)
         super().__init__(
             observation_space,
             action_space,
@@ -182,14 +188,10 @@ class QTOptPolicy(BasePolicy):
         )
         self.target_cem_bfloat16 = target_cem_bfloat16
         self._warned_slow_bfloat16 = False
-        self.layer_norm = check_bool("layer_norm", layer_norm)
         if action_heads not in ACTION_HEADS:
             raise ValueError(f"action_heads must be one of {ACTION_HEADS}, got {action_heads!r}")
         self.action_heads = action_heads
         self.normalize_observations = check_bool("normalize_observations", normalize_observations)
-        self.acting_snapshots = check_int("acting_snapshots", acting_snapshots, minimum=0)
-        self.acting_snapshot_interval = check_int("acting_snapshot_interval", acting_snapshot_interval, minimum=1)
-        self.explore_with_snapshots = check_bool("explore_with_snapshots", explore_with_snapshots)
         self.action_penalty = check_float("action_penalty", action_penalty, low=0.0)
         # Multi-dimensional boxes are searched flat, as SB3's critics and buffers store them.
         self.action_dim = int(np.prod(action_space.shape))
@@ -203,10 +205,6 @@ class QTOptPolicy(BasePolicy):
         self.critic_lagged.load_state_dict(self.critic.state_dict())
         self.critic_target.set_training_mode(False)
         self.critic_lagged.set_training_mode(False)
-        # Only built when asked for: models saved without snapshots keep loading (strict state dicts)
-        self.critic_snapshots = (
-            CriticSnapshots([self.make_critic() for _ in range(self.acting_snapshots)]) if self.acting_snapshots else None
-        )
         self.critic.optimizer = self.optimizer_class(
             self.critic.parameters(),
             lr=lr_schedule(1),  # type: ignore[call-arg]
@@ -279,11 +277,6 @@ class QTOptPolicy(BasePolicy):
             # No actor trains the features: the critic loss must reach the extractor.
             share_features_extractor=False,
         )
-        if self.layer_norm:
-            for index, q_net in enumerate(critic.q_networks):
-                normalised = with_layer_norm(q_net)
-                critic.q_networks[index] = normalised
-                critic.add_module(f"qf{index}", normalised)
         return critic.to(self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -303,11 +296,7 @@ class QTOptPolicy(BasePolicy):
                 target_cem_elites=target.n_elites,
                 target_cem_iterations=target.n_iterations,
                 target_cem_bfloat16=self.target_bfloat16,
-                layer_norm=self.layer_norm,
                 action_heads=self.action_heads,
-                acting_snapshots=self.acting_snapshots,
-                acting_snapshot_interval=self.acting_snapshot_interval,
-                explore_with_snapshots=self.explore_with_snapshots,
                 action_penalty=self.action_penalty,
                 normalize_observations=self.normalize_observations,
                 lr_schedule=self._dummy_schedule,  # not needed to load the policy alone
@@ -329,7 +318,6 @@ class QTOptPolicy(BasePolicy):
         bfloat16: bool = False,
         features: th.Tensor | None = None,
         heads: str | None = None,
-        extra_critics: Sequence[ContinuousCritic] = (),
         action_penalty: float = 0.0,
     ) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -343,17 +331,13 @@ class QTOptPolicy(BasePolicy):
         :param bfloat16: Score the samples under bfloat16 autocast (scores are returned in float32).
         :param features: ``critic``'s features of ``obs`` if the caller already has them.
         :param heads: ``None`` scores with the first Q-network, ``"mean"``/``"min"`` combine all of them.
-        :param extra_critics: More critics scored with ``critic`` (their first Q-network, or all with ``heads``).
         :param action_penalty: Weight of ``|a|^2`` subtracted from the Q-values before maximising.
         :return: Actions in ``[-1, 1]`` ``(batch, action_dim)`` and their scores ``(batch,)`` (Q-values less the penalty).
         """
         if features is None:
             features = critic.extract_features(obs, critic.features_extractor)
-        # Each critic's state features are extracted once, outside the CEM iterations
-        scored = [(critic, features)] + [
-            (extra, extra.extract_features(obs, extra.features_extractor)) for extra in extra_critics
-        ]
-        q_nets = [(q_net, f) for c, f in scored for q_net in (c.q_networks if heads else c.q_networks[:1])]
+        # The state features are extracted once, outside the CEM iterations
+        q_nets = [(q_net, features) for q_net in (critic.q_networks if heads else critic.q_networks[:1])]
         device_type = features.device.type
 
         def score(actions: th.Tensor) -> th.Tensor:
@@ -377,27 +361,15 @@ class QTOptPolicy(BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         heads = None if self.action_heads == "first" else self.action_heads
-        use_snapshots = self.critic_snapshots is not None and (deterministic or self.explore_with_snapshots)
-        snapshots = self.critic_snapshots.active() if use_snapshots else []
         actions, _ = self.cem_argmax(
             self.critic,
             observation,
             self.cem_config,
             deterministic=deterministic,
             heads=heads,
-            extra_critics=snapshots,
             action_penalty=self.action_penalty,
         )
         return actions
-
-    def update_acting_snapshots(self, n_updates: int) -> None:
-        """
-        Take a snapshot of the online critic every ``acting_snapshot_interval`` gradient steps (the algorithm calls it).
-
-        :param n_updates: Gradient steps done so far, this one included.
-        """
-        if self.critic_snapshots is not None and n_updates % self.acting_snapshot_interval == 0:
-            self.critic_snapshots.take(self.critic)
 
     @property
     def target_bfloat16(self) -> bool:
