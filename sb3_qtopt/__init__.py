@@ -3,9 +3,17 @@
 from sb3_qtopt.buffers import EnergyDynamicBuffer, HerHggReplayBuffer, HGGGoalWrapper
 from sb3_qtopt.common.callbacks import OfflinePretrainCallback
 from sb3_qtopt.common.wrappers import SeededResetWrapper
-from sb3_qtopt.datasets import load_minari_dataset, load_minari_into_buffer, npz_to_minari, save_minari_dataset
-from sb3_qtopt.experts import ExpertCallback, ExpertMixture, OfflineDataset, PDExpertCallback, PDMixture
+from sb3_qtopt.experts import ExpertMixture, PDMixture
 from sb3_qtopt.hgg import HGGCallback
+from sb3_qtopt.offline import (
+    ExpertCallback,
+    OfflineDataset,
+    PDExpertCallback,
+    load_minari_dataset,
+    load_minari_into_buffer,
+    npz_to_minari,
+    save_minari_dataset,
+)
 from sb3_qtopt.qtopt import QTOpt
 from sb3_qtopt.version import __version__
 

@@ -11,9 +11,10 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_qtopt import ExpertCallback, HerHggReplayBuffer, PDExpertCallback
-from sb3_qtopt.experts import EPISODE_KINDS, FailureMode, collect_expert_dataset, make_pd_controller
-from sb3_qtopt.experts.adapters import check_failures_supported
+from sb3_qtopt.experts import EPISODE_KINDS, FailureMode, make_pd_controller
 from sb3_qtopt.experts.mixture import resolve_mixture
+from sb3_qtopt.offline import collect_expert_dataset
+from sb3_qtopt.offline.adapters import check_failures_supported
 
 TINY = dict(net_arch=[16])
 

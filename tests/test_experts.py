@@ -8,18 +8,9 @@ import pytest
 from stable_baselines3 import SAC, HerReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_qtopt.experts import (
-    EPISODE_KINDS,
-    FORMAT_VERSION,
-    OfflineDataset,
-    PDExpertCallback,
-    PDMixture,
-    collect_offline_dataset,
-    evaluate_pd_controller,
-    make_pd_controller,
-    sample_episode_plans,
-)
-from sb3_qtopt.experts.callback import BUFFER_MARKER
+from sb3_qtopt.experts import EPISODE_KINDS, PDMixture, evaluate_pd_controller, make_pd_controller, sample_episode_plans
+from sb3_qtopt.offline import FORMAT_VERSION, OfflineDataset, PDExpertCallback, collect_offline_dataset
+from sb3_qtopt.offline.callback import BUFFER_MARKER
 
 PICK = "PandaPickAndPlace-v3"
 

@@ -25,7 +25,7 @@ from sb3_qtopt.experts import (
     sample_episode_plans,
 )
 from sb3_qtopt.experts.controllers import FAILURE_DROP, FAILURE_NONE, FAILURE_OPEN_FINGER
-from sb3_qtopt.experts.dataset import progress_bar_context as dataset_progress
+from sb3_qtopt.offline.dataset import progress_bar_context as dataset_progress
 
 
 # ---------------------------------------------------------------------------------------------- registry

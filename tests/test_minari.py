@@ -20,8 +20,7 @@ from sb3_qtopt import (
     npz_to_minari,
     save_minari_dataset,
 )
-from sb3_qtopt.datasets import add_offline_data, dataset_exists
-from sb3_qtopt.experts import collect_expert_dataset
+from sb3_qtopt.offline import add_offline_data, collect_expert_dataset, dataset_exists
 
 minari = pytest.importorskip("minari")
 

@@ -41,8 +41,8 @@ EXPORTED_NAMES: dict[str, str] = {
     "EnergyDynamicBuffer": "sb3_qtopt.buffers",
     "HGGGoalWrapper": "sb3_qtopt.buffers",
     "HGGCallback": "sb3_qtopt.hgg",
-    "PDExpertCallback": "sb3_qtopt.experts",
-    "ExpertCallback": "sb3_qtopt.experts",
+    "PDExpertCallback": "sb3_qtopt.offline",
+    "ExpertCallback": "sb3_qtopt.offline",
 }
 
 

@@ -9,10 +9,10 @@ from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_qtopt.common.envs import ensure_panda_gym_registered
 from sb3_qtopt.common.progress import progress_bar_context
-from sb3_qtopt.experts.adapters import Expert, as_batch_expert, check_failures_supported, expert_name, unscale_actions
 from sb3_qtopt.experts.controllers import make_pd_controller
-from sb3_qtopt.experts.dataset import Observations, OfflineDataset, take_rows
 from sb3_qtopt.experts.mixture import EpisodePlan, PDMixture, resolve_mixture, sample_episode_plans
+from sb3_qtopt.offline.adapters import Expert, as_batch_expert, check_failures_supported, expert_name, unscale_actions
+from sb3_qtopt.offline.dataset import Observations, OfflineDataset, take_rows
 
 
 def vec_env_id(env: VecEnv) -> str:
@@ -151,10 +151,10 @@ def collect_expert_dataset(
     the terminal observation is taken from ``infos[i]["terminal_observation"]`` like SB3 does.
 
     The expert sees the unnormalised batched observations of all envs (what the buffer stores) and answers
-    one action per env in the env's action space (see :func:`sb3_qtopt.experts.adapters.as_batch_expert`);
+    one action per env in the env's action space (see :func:`sb3_qtopt.offline.adapters.as_batch_expert`);
     the dataset holds actions scaled to ``[-1, 1]``, as SB3 buffers do. The env may have goal-conditioned ``Dict``
     or plain observations, and needs a bounded ``Box`` action space. A mixture with failures needs an expert that
-    injects them (:func:`sb3_qtopt.experts.adapters.check_failures_supported`).
+    injects them (:func:`sb3_qtopt.offline.adapters.check_failures_supported`).
 
     :param env: The VecEnv to roll out on (it is reset first).
     :param expert: A PD controller, anything with SB3's ``predict``, or a callable ``batched_obs -> (n_envs, *action_shape)``.

@@ -14,7 +14,7 @@ from typing import Any
 from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 
-from sb3_qtopt.experts.dataset import OfflineDataset
+from sb3_qtopt.offline.dataset import OfflineDataset
 
 Location = str | os.PathLike
 
@@ -38,7 +38,7 @@ def check_location(location: Location) -> None:
     """
     if is_npz(location):
         return
-    from sb3_qtopt.datasets.minari_io import is_minari_id, minari_data_path
+    from sb3_qtopt.offline.minari_io import is_minari_id, minari_data_path
 
     if minari_data_path(location) is None and not is_minari_id(os.fspath(location)):
         raise ValueError(
@@ -56,7 +56,7 @@ def dataset_exists(location: Location) -> bool:
     """
     if is_npz(location):
         return os.path.isfile(location)
-    from sb3_qtopt.datasets.minari_io import minari_data_path
+    from sb3_qtopt.offline.minari_io import minari_data_path
 
     return minari_data_path(location) is not None
 
@@ -79,7 +79,7 @@ def load_offline_dataset(
     """
     if is_npz(location):
         return OfflineDataset.load(location, env_id=env_id)
-    from sb3_qtopt.datasets.minari_io import load_minari_dataset
+    from sb3_qtopt.offline.minari_io import load_minari_dataset
 
     dataset = load_minari_dataset(location, observation_space, action_space)
     if env_id and dataset.env_id and dataset.env_id != env_id:
@@ -107,7 +107,7 @@ def save_offline_dataset(
     if is_npz(location):
         dataset.save(location)
         return
-    from sb3_qtopt.datasets.minari_io import is_minari_id, save_minari_dataset
+    from sb3_qtopt.offline.minari_io import is_minari_id, save_minari_dataset
 
     name = os.fspath(location)
     if not is_minari_id(name):
@@ -133,13 +133,13 @@ def npz_to_minari(
     :param dataset_id: New Minari dataset id.
     :param observation_space: The env's observation space (default: made from the file's env id).
     :param action_space: The env's action space (default: made from the file's env id).
-    :param kwargs: Further arguments of :func:`sb3_qtopt.datasets.save_minari_dataset` (``author``, ``description``...).
+    :param kwargs: Further arguments of :func:`sb3_qtopt.offline.save_minari_dataset` (``author``, ``description``...).
     :return: The ``minari.MinariDataset``.
     """
     import gymnasium as gym
 
     from sb3_qtopt.common.envs import ensure_panda_gym_registered
-    from sb3_qtopt.datasets.minari_io import save_minari_dataset
+    from sb3_qtopt.offline.minari_io import save_minari_dataset
 
     dataset = OfflineDataset.load(npz_path)
     env_spec = None

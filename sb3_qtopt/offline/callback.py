@@ -10,12 +10,12 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_qtopt.common.callbacks import learn_shows_progress
-from sb3_qtopt.datasets.buffers import BUFFER_MARKER, add_offline_data, offline_steps_in
-from sb3_qtopt.datasets.store import check_location, dataset_exists, load_offline_dataset, save_offline_dataset
-from sb3_qtopt.experts.adapters import Expert, check_failures_supported, resolve_expert
-from sb3_qtopt.experts.dataset import OfflineDataset
 from sb3_qtopt.experts.mixture import PDMixture, resolve_mixture
-from sb3_qtopt.experts.rollout import collect_expert_dataset, collect_offline_dataset, vec_env_id
+from sb3_qtopt.offline.adapters import Expert, check_failures_supported, resolve_expert
+from sb3_qtopt.offline.buffers import BUFFER_MARKER, add_offline_data, offline_steps_in
+from sb3_qtopt.offline.dataset import OfflineDataset
+from sb3_qtopt.offline.rollout import collect_expert_dataset, collect_offline_dataset, vec_env_id
+from sb3_qtopt.offline.store import check_location, dataset_exists, load_offline_dataset, save_offline_dataset
 
 __all__ = ["BUFFER_MARKER", "ExpertCallback", "PDExpertCallback"]
 
@@ -44,7 +44,7 @@ class ExpertCallback(BaseCallback):
     Failures need an expert that injects them (a PD controller, or one with ``inject_failure(mask, failure,
     drop_after)``): for any other expert a mixture with failures is refused here. ``dataset_path`` is a ``.npz``
     file, a Minari dataset folder or a local Minari dataset id (``"namespace/name-v0"`` under
-    ``MINARI_DATASETS_PATH``), see :mod:`sb3_qtopt.datasets.store`.
+    ``MINARI_DATASETS_PATH``), see :mod:`sb3_qtopt.offline.store`.
 
     In a yml file (rl-zoo3's ``callback:`` list) the expert is an import path, e.g.
     ``- sb3_qtopt.ExpertCallback: {expert: "my_package.experts:MyExpert", expert_kwargs: {gain: 5.0}}``.

@@ -21,10 +21,10 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 
-from sb3_qtopt.datasets.spaces import check_minari_spaces
-from sb3_qtopt.experts.adapters import check_action_space, scale_actions, unscale_actions
-from sb3_qtopt.experts.dataset import FORMAT_NAME, FORMAT_VERSION, UNKNOWN_KIND, OfflineDataset
 from sb3_qtopt.experts.failures import FailureMode
+from sb3_qtopt.offline.adapters import check_action_space, scale_actions, unscale_actions
+from sb3_qtopt.offline.dataset import FORMAT_NAME, FORMAT_VERSION, UNKNOWN_KIND, OfflineDataset
+from sb3_qtopt.offline.spaces import check_minari_spaces
 
 METADATA_KEY = "sb3_qtopt"
 _KIND_KEY, _FAILURE_KEY = "sb3_qtopt_kind", "sb3_qtopt_failure"

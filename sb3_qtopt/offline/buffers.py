@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING, Any
 from stable_baselines3.common.buffers import BaseBuffer
 
 if TYPE_CHECKING:  # a runtime import would close a cycle: experts.callback imports this module
-    from sb3_qtopt.experts.dataset import OfflineDataset
+    from sb3_qtopt.offline.dataset import OfflineDataset
 
 # Set on the replay buffer once it holds offline data: it travels with save/load_replay_buffer
 BUFFER_MARKER = "_pd_expert_offline_steps"
@@ -120,7 +120,7 @@ def load_minari_into_buffer(
     :return: Number of transitions added.
     :raises ValueError: Naming the dataset and the mismatching space.
     """
-    from sb3_qtopt.datasets.minari_io import load_minari_dataset
+    from sb3_qtopt.offline.minari_io import load_minari_dataset
 
     dataset = load_minari_dataset(source, replay_buffer.observation_space, replay_buffer.action_space)
     return add_offline_data(replay_buffer, dataset, n_steps, progress_bar, name=dataset.metadata["minari_dataset_id"])
