@@ -61,6 +61,9 @@ class EnergyDynamicBuffer(HerHggReplayBuffer):
     :param kwargs: Further arguments of :class:`HerHggReplayBuffer` (HER and HGG settings, device, n_envs, ...).
     """
 
+    #: ``trajectory_energies`` (float64) and ``retired`` (bool), for the memory estimate made before allocation.
+    extra_row_nbytes = 9
+
     def __init__(
         self,
         buffer_size: int,

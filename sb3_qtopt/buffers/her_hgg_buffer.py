@@ -1,14 +1,17 @@
 """HER replay buffer with offline markers, next actions and an episode-end hook."""
 
 import copy
+import warnings
 from collections.abc import Callable, Iterator
 from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.buffers import DictReplayBuffer
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
-from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
+from stable_baselines3.her.goal_selection_strategy import KEY_TO_GOAL_STRATEGY, GoalSelectionStrategy
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
 # Keys of a goal-conditioned observation (gymnasium-robotics convention); the one definition in the package.
@@ -67,6 +70,12 @@ class HerHggReplayBuffer(HerReplayBuffer):
     closed (also by ``truncate_last_trajectory``), e.g. for :class:`sb3_qtopt.HGGCallback`'s trajectory pool.
     Listeners are not pickled with the buffer.
 
+    Memory: the constructor estimates what the buffer takes once full and compares it with the machine's memory
+    before allocating anything: a ``MemoryError`` when it exceeds the physical memory and swap, a warning when it
+    exceeds what is available now. Unlike SB3's, the buffer holds info dicts only with ``copy_info_dict=True``
+    (SB3 builds one empty dict per row whatever the setting, which takes a long time and much memory for large
+    buffers).
+
     :param buffer_size: Max number of elements in the buffer.
     :param observation_space: Goal-conditioned ``Dict`` observation space (observation, achieved/desired goal).
     :param action_space: Action space.
@@ -111,19 +120,35 @@ class HerHggReplayBuffer(HerReplayBuffer):
             problems += _episode_length_problems(env, buffer_size, n_envs)
         if problems:
             raise ValueError(f"{type(self).__name__}: invalid arguments:\n  - " + "\n  - ".join(problems))
-        super().__init__(
+        self._check_memory(buffer_size, observation_space, action_space, n_envs, copy_info_dict)
+        # HerReplayBuffer.__init__ without its per-row info dicts (see the class docstring); the attributes are SB3's.
+        DictReplayBuffer.__init__(
+            self,
             buffer_size,
             observation_space,
             action_space,
-            env,  # type: ignore[arg-type]
             device=device,
             n_envs=n_envs,
             optimize_memory_usage=optimize_memory_usage,
             handle_timeout_termination=handle_timeout_termination,
-            n_sampled_goal=n_sampled_goal,
-            goal_selection_strategy=goal_selection_strategy,
-            copy_info_dict=copy_info_dict,
         )
+        self.env = env
+        self.copy_info_dict = copy_info_dict
+        if isinstance(goal_selection_strategy, str):
+            goal_selection_strategy = KEY_TO_GOAL_STRATEGY[goal_selection_strategy.lower()]
+        if not isinstance(goal_selection_strategy, GoalSelectionStrategy):
+            raise ValueError(
+                f"goal_selection_strategy must be one of {list(GoalSelectionStrategy)}, got {goal_selection_strategy!r}"
+            )
+        self.goal_selection_strategy = goal_selection_strategy
+        self.n_sampled_goal = n_sampled_goal
+        self.her_ratio = 1 - (1.0 / (self.n_sampled_goal + 1))
+        # Rows are written by add() before they can be sampled: no need to fill them (None until then).
+        self.infos = np.empty((self.buffer_size if copy_info_dict else 0, self.n_envs), dtype=object)
+        self.ep_start = np.zeros((self.buffer_size, self.n_envs), dtype=np.int64)
+        self.ep_length = np.zeros((self.buffer_size, self.n_envs), dtype=np.int64)
+        self._current_ep_start = np.zeros(self.n_envs, dtype=np.int64)
+
         self.offline_markers = np.zeros((self.buffer_size, self.n_envs), dtype=bool)
         self._offline_mode = False
         self.last_batch_offline_share: float | None = None
@@ -136,6 +161,54 @@ class HerHggReplayBuffer(HerReplayBuffer):
         # Index caches are valid while ``_version`` is unchanged (see ``invalidate_sampling_cache``).
         self._version = 0
         self._cache: dict[str, Any] = {}
+
+    #: Bytes per stored transition of the arrays a subclass adds.
+    extra_row_nbytes = 0
+
+    @classmethod
+    def estimate_nbytes(
+        cls,
+        buffer_size: int,
+        observation_space: spaces.Dict,
+        action_space: spaces.Space,
+        n_envs: int = 1,
+        copy_info_dict: bool = False,
+    ) -> int:
+        """
+        Memory the buffer's arrays take once full, computed from the spaces without allocating anything.
+
+        :param buffer_size: Max number of elements in the buffer.
+        :param observation_space: Goal-conditioned ``Dict`` observation space.
+        :param action_space: Action space.
+        :param n_envs: Number of parallel environments.
+        :param copy_info_dict: Whether info dicts are stored (counted as one pointer per transition, without the dicts).
+        :return: Bytes.
+        """
+        observation = sum(int(np.prod(space.shape)) * space.dtype.itemsize for space in observation_space.spaces.values())
+        action_dtype = np.float32 if action_space.dtype == np.float64 else action_space.dtype  # SB3's cast
+        action = get_action_dim(action_space) * np.dtype(action_dtype).itemsize
+        # observations and next_observations, actions, rewards/dones/timeouts (float32), ep_start/ep_length (int64),
+        # offline markers, info pointers.
+        row = 2 * observation + action + 3 * 4 + 2 * 8 + 1 + (8 if copy_info_dict else 0) + cls.extra_row_nbytes
+        return max(buffer_size // n_envs, 1) * n_envs * row
+
+    def _check_memory(
+        self, buffer_size: int, observation_space: spaces.Dict, action_space: spaces.Space, n_envs: int, copy_info_dict: bool
+    ) -> None:
+        import psutil
+
+        needed = self.estimate_nbytes(buffer_size, observation_space, action_space, n_envs, copy_info_dict)
+        memory = psutil.virtual_memory()
+        ceiling = memory.total + psutil.swap_memory().total
+        line = (
+            f"replay buffer {type(self).__name__}: {max(buffer_size // n_envs, 1)} x {n_envs} transitions, "
+            f"estimated {needed / 2**30:.2f} GiB when full ({memory.available / 2**30:.1f} GiB available, "
+            f"{ceiling / 2**30:.1f} GiB of memory and swap)"
+        )
+        if needed > ceiling:
+            raise MemoryError(f"{line}: it can never fit on this machine; lower buffer_size")
+        if needed > memory.available:
+            warnings.warn(f"{line}: it will not fit in memory once full; lower buffer_size", stacklevel=3)
 
     def _env_problems(self, env: VecEnv) -> list[str]:
         problems = []

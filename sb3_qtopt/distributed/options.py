@@ -32,6 +32,8 @@ class DistributedOptions:
     :param max_task_retries: Ray retries of a call to an actor that died during it.
     :param num_cpus: CPUs of the embedded Ray (``None``: what the actors reserve, at least 1).
     :param ray_init_kwargs: Extra keyword arguments of ``ray.init`` (``runtime_env``, ``log_to_driver``...).
+    :param ray_connect_timeout_s: Longest wait, in seconds, for the cluster at ``ray_address`` to answer before
+        ``learn`` fails with a ``ConnectionError`` naming the address.
     :param log_interval: Episodes between two dumps of the SB3 logger, as in ``learn()`` (``None``: at the end only).
     :param tb_log_name: Name of the tensorboard run.
     :param reset_num_timesteps: Whether to reset the step counter (``False`` continues a loaded run).
@@ -53,6 +55,7 @@ class DistributedOptions:
     max_task_retries: int = 3
     num_cpus: int | None = None
     ray_init_kwargs: dict[str, Any] = field(default_factory=dict)
+    ray_connect_timeout_s: float = 30.0
     log_interval: int | None = 4
     tb_log_name: str = "QTOpt"
     reset_num_timesteps: bool = True
@@ -75,6 +78,7 @@ class DistributedOptions:
         check_int("max_task_retries", self.max_task_retries, minimum=-1)
         if self.num_cpus is not None:
             check_int("num_cpus", self.num_cpus, minimum=1)
+        check_float("ray_connect_timeout_s", self.ray_connect_timeout_s, low=0.0, low_open=True)
         if self.log_interval is not None:
             check_int("log_interval", self.log_interval, minimum=1)
 

@@ -186,7 +186,9 @@ class DistributedRun:
         started_ray, original_env = False, model.env
         try:
             needed = options.actor_num_cpus * (self.n_collectors + self.n_updaters)
-            started_ray = connect(self.ray_address, needed, options.num_cpus, options.ray_init_kwargs)
+            started_ray = connect(
+                self.ray_address, needed, options.num_cpus, options.ray_init_kwargs, options.ray_connect_timeout_s
+            )
             if model.env.env_is_wrapped(HGGGoalWrapper)[0]:  # type: ignore[union-attr]
                 self.router = HGGGoalRouter(model.env)  # type: ignore[arg-type]
                 model.env = self.router

@@ -341,7 +341,8 @@ class QTOpt(OffPolicyAlgorithm):
 
     def _report_buffer_memory(self) -> None:
         line, too_large = describe_buffer_memory(self.replay_buffer)
-        if too_large:
+        # Goal buffers compare their size with the memory themselves, before they allocate.
+        if too_large and not isinstance(self.replay_buffer, HerHggReplayBuffer):
             warnings.warn(f"{line}: it will not fit in memory once full; lower buffer_size")
         elif self.verbose >= 1:
             print(line)
