@@ -21,6 +21,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 
+from sb3_qtopt.common.extras import is_missing, missing_extra
 from sb3_qtopt.experts.failures import FailureMode
 from sb3_qtopt.offline.adapters import check_action_space, scale_actions, unscale_actions
 from sb3_qtopt.offline.dataset import FORMAT_NAME, FORMAT_VERSION, UNKNOWN_KIND, OfflineDataset
@@ -42,9 +43,9 @@ def import_minari() -> Any:
     try:
         import minari
     except ImportError as exc:
-        raise ImportError(
-            "Minari datasets need the minari package with a storage backend: pip install 'minari[hdf5]'"
-        ) from exc
+        if not is_missing(exc, "minari"):
+            raise
+        raise missing_extra("minari", "minari", "A Minari dataset") from exc
     return minari
 
 
