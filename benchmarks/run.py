@@ -227,7 +227,7 @@ def restore(model: Any, run_folder: Path) -> tuple[Any, dict[str, Any]] | None:
     for folder in checkpoint_folders(run_folder):
         try:
             state = read_checkpoint(folder)
-            restored = type(model).load(folder / "model.zip", env=model.get_env())
+            restored = type(model).load(folder / "model.zip", env=model.get_env(), restore_rng=True)
             _load_replay_buffer(restored, folder / "buffer.pkl")
         except CorruptFileError as exc:
             warnings.warn(f"checkpoint {folder.name} is damaged or incomplete, removing it and falling back: {exc}")

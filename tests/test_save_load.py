@@ -2,6 +2,7 @@
 
 import io
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -9,21 +10,23 @@ from conftest import TINY_NET
 from envs import PointGoalEnv
 from stable_baselines3.her import HerReplayBuffer
 
-from sb3_qtopt import HerHggReplayBuffer, HGGCallback, HGGGoalWrapper, QTOpt
+from sb3_qtopt import HerHggReplayBuffer, HGGCallback, HGGGoalWrapper, QTOpt, SeededResetWrapper
 from sb3_qtopt.common.files import CorruptFileError
 from sb3_qtopt.qtopt.policies import QTOptPolicy
 
 TINY = dict(net_arch=[16, 16])
 
 
-def _pendulum_model(seed: int) -> QTOpt:
-    return QTOpt("MlpPolicy", "Pendulum-v1", learning_starts=100, batch_size=16, policy_kwargs=TINY, seed=seed)
+def _pendulum_model(seed: int, env_wrapper: type[gym.Wrapper] | None = None) -> QTOpt:
+    env = gym.make("Pendulum-v1") if env_wrapper is None else env_wrapper(gym.make("Pendulum-v1"))
+    return QTOpt("MlpPolicy", env, learning_starts=100, batch_size=16, policy_kwargs=TINY, seed=seed)
 
 
-def _hgg_model(seed: int) -> QTOpt:
+def _hgg_model(seed: int, env_wrapper: type[gym.Wrapper] | None = None) -> QTOpt:
+    env = PointGoalEnv(episode_length=20)
     return QTOpt(
         "MultiInputPolicy",
-        HGGGoalWrapper(PointGoalEnv(episode_length=20)),
+        HGGGoalWrapper(env if env_wrapper is None else env_wrapper(env)),
         learning_starts=60,
         batch_size=16,
         policy_kwargs=TINY,
@@ -58,15 +61,16 @@ def _assert_same_run(a: QTOpt, b: QTOpt) -> None:
     ids=["pendulum", "goal-env-her-hgg"],
 )
 def test_save_load_continue_is_bit_identical(tmp_path, make_model, first, second):
-    straight = make_model(seed=3)
+    # SeededResetWrapper saves the seed of the env's next episode with the model (these envs do not need it otherwise).
+    straight = make_model(seed=3, env_wrapper=SeededResetWrapper)
     straight.learn(first + second, callback=_callbacks(straight))
 
-    interrupted = make_model(seed=3)
+    interrupted = make_model(seed=3, env_wrapper=SeededResetWrapper)
     interrupted.learn(first, callback=_callbacks(interrupted))
     interrupted.save(tmp_path / "model")
     interrupted.save_replay_buffer(tmp_path / "buffer")
-    fresh_env = make_model(seed=99).get_env()  # a new process would build a new env
-    resumed = QTOpt.load(tmp_path / "model", env=fresh_env)
+    fresh_env = make_model(seed=99, env_wrapper=SeededResetWrapper).get_env()  # a new process would build a new env
+    resumed = QTOpt.load(tmp_path / "model", env=fresh_env, restore_rng=True)
     resumed.load_replay_buffer(tmp_path / "buffer")
     resumed.learn(second, reset_num_timesteps=False, callback=_callbacks(resumed))
 

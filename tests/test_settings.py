@@ -60,9 +60,9 @@ def test_sac_style_net_arch():
         ({"tau": -0.1}, ValueError, r"tau must be in \[0.0, 1.0\]"),
         ({"gamma": 1.5}, ValueError, r"gamma must be in \[0.0, 1.0\]"),
         ({"buffer_size": 0}, ValueError, r"buffer_size must be >= 1"),
-        ({"buffer_size": 100, "batch_size": 256}, ValueError, r"buffer_size \(100\) must be >= batch_size \(256\)"),
         ({"learning_rate": -1e-3}, ValueError, r"learning_rate must be in \(0.0"),
-        ({"gradient_steps": 0}, ValueError, r"gradient_steps must be >= 1"),
+        ({"gradient_steps": -2}, ValueError, r"gradient_steps must be >= 0, or -1 for as many gradient steps as env steps"),
+        ({"gradient_steps": 1.5}, TypeError, r"gradient_steps must be an int"),
         ({"conservative_weight": -1.0}, ValueError, r"conservative_weight must be in \[0.0"),
     ],
 )

@@ -222,6 +222,7 @@ def load_pretrained_agent(manager: Any, hyperparams: dict[str, Any], env: VecEnv
         model = ALGOS[manager.algo].load(
             manager.trained_agent,
             env=env,
+            restore_rng=True,  # a resume continues the saved run exactly
             seed=manager.seed,
             tensorboard_log=manager.tensorboard_log,
             verbose=manager.verbose,

@@ -5,6 +5,7 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
+from stable_baselines3.common.type_aliases import TrainFrequencyUnit
 
 
 def check_int(name: str, value: Any, minimum: int | None = None) -> int:
@@ -52,6 +53,71 @@ def check_float(name: str, value: Any, low: float | None = None, high: float | N
         left = "(" if low_open else "["
         raise ValueError(f"{name} must be in {left}{low}, {high}], got {value}")
     return value
+
+
+def check_train_freq(train_freq: Any) -> None:
+    """
+    Refuse a ``train_freq`` that SB3 would only reject once ``learn()`` runs (its assert on ``0``) or not at all.
+
+    :param train_freq: An int number of steps or a ``(frequency, "step" | "episode")`` tuple.
+    """
+    if isinstance(train_freq, tuple):
+        if len(train_freq) != 2:
+            raise ValueError(f"train_freq must be an int or a (frequency, unit) tuple like (4, 'step'), got {train_freq!r}")
+        frequency, unit = train_freq
+        try:
+            TrainFrequencyUnit(unit)
+        except ValueError:
+            raise ValueError(f"train_freq's unit must be 'step' or 'episode', got {unit!r}") from None
+    else:
+        frequency = train_freq
+    # ValueError, not TypeError, for a wrong type too: SB3's own train_freq check raises ValueError.
+    if isinstance(frequency, bool) or not isinstance(frequency, numbers.Integral):
+        kind = type(frequency).__name__
+        raise ValueError(f"train_freq must be an int (or an (int, unit) tuple), got {frequency!r} ({kind})")
+    if frequency < 1:
+        raise ValueError(f"train_freq must be >= 1 (steps or episodes collected between updates), got {frequency}")
+
+
+def check_schedule_value(name: str, value: Any, progress_remaining: float) -> float:
+    """
+    Refuse what a schedule returned when it is not a finite number >= 0.
+
+    :param name: The schedule's argument name (``"learning_rate"``).
+    :param value: What the schedule returned.
+    :param progress_remaining: Where it was evaluated (1 at the start of training, 0 at the end).
+    :return: ``value`` as a ``float``.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value) or value < 0:
+        raise ValueError(
+            f"the {name} schedule returned {value!r} at progress_remaining={progress_remaining:g}: "
+            "it must return a finite number >= 0 for every progress_remaining in [0, 1]"
+        )
+    return float(value)
+
+
+def check_learning_rate(learning_rate: Any) -> None:
+    """
+    A constant learning rate must be a finite number > 0; a schedule must give a finite number >= 0 at the start.
+
+    :param learning_rate: A number or a schedule (``progress_remaining -> value``).
+    """
+    if callable(learning_rate):
+        check_schedule_value("learning_rate", learning_rate(1.0), 1.0)
+    else:
+        check_float("learning_rate", learning_rate, low=0.0, low_open=True)
+
+
+def check_total_timesteps(total_timesteps: Any) -> None:
+    """
+    Refuse a training length of zero or less before anything starts (SB3 would silently do nothing).
+
+    :param total_timesteps: Number of env steps to train for (an int, or a float such as ``1e5``, as SB3 takes).
+    """
+    if isinstance(total_timesteps, bool) or not isinstance(total_timesteps, numbers.Real):
+        raise TypeError(f"total_timesteps must be a number of env steps, got {total_timesteps!r}")
+    if not np.isfinite(total_timesteps) or total_timesteps <= 0:
+        raise ValueError(f"total_timesteps must be a finite number > 0 of env steps to train for, got {total_timesteps}")
 
 
 def _same_space(a: spaces.Space, b: spaces.Space) -> bool:

@@ -9,6 +9,30 @@ import numpy as np
 IDENTITY_QUATERNION = np.array([0.0, 0.0, 0.0, 1.0])
 
 
+def reset_as_vec_env(env: gym.Env, seed: int | None, options: dict[str, Any] | None) -> tuple[Any, dict[str, Any]]:
+    """
+    Reset ``env`` as SB3's VecEnvs do: ``options`` only when there are some, so that an env whose ``reset()``
+    takes ``seed`` but not ``options`` works through our wrappers as it does without them.
+
+    :param env: The wrapped environment.
+    :param seed: Seed of this reset (``None``: unseeded).
+    :param options: Reset options (``None`` or empty: not passed).
+    :return: What ``env.reset`` returned.
+    """
+    return env.reset(seed=seed, **({"options": options} if options else {}))
+
+
+def needs_seeded_resets(env: gym.Env) -> bool:
+    """
+    Whether seeded runs on ``env`` need :class:`SeededResetWrapper`: panda-gym envs, which reseed their tasks from
+    OS entropy at every unseeded reset. Envs keeping their generator across resets (Gymnasium's way) do not.
+
+    :param env: A Gymnasium environment (possibly wrapped).
+    :return: ``True`` for panda-gym envs.
+    """
+    return type(env.unwrapped).__module__.split(".")[0] == "panda_gym"
+
+
 class ResumableWrapper(gym.Wrapper):
     """
     Wrapper with state that a checkpoint must keep for a resumed run to continue the same run.
@@ -69,7 +93,11 @@ class SeededResetWrapper(ResumableWrapper):
     the seed. Goals and object positions keep their distribution: only where the randomness comes
     from changes.
 
-    :param env: Environment to wrap (any Gymnasium env; only those that reseed on unseeded resets need it).
+    ``QTOpt`` adds it by itself only around a plain panda-gym env (:func:`needs_seeded_resets`). Other envs
+    do not need it for seeded runs; wrapping one anyway saves the seed of its next episode with the model, so
+    that ``QTOpt.load(..., restore_rng=True)`` continues a saved run exactly.
+
+    :param env: Environment to wrap (any Gymnasium env; panda-gym envs need it for seeded runs to repeat).
     """
 
     def __init__(self, env: gym.Env) -> None:
@@ -109,7 +137,7 @@ class SeededResetWrapper(ResumableWrapper):
         elif self._reset_seeds is not None:
             self._latest_reset = ("drawn", self._reset_seeds.bit_generator.state)
             seed = int(self._reset_seeds.integers(2**31 - 1))
-        return self.env.reset(seed=seed, options=options)
+        return reset_as_vec_env(self.env, seed, options)
 
 
 class HGGGoalWrapper(ResumableWrapper):
@@ -199,7 +227,7 @@ class HGGGoalWrapper(ResumableWrapper):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict]:
         self._state_before_reset = self._snapshot()
-        obs, info = self.env.reset(seed=seed, options=options)
+        obs, info = reset_as_vec_env(self.env, seed, options)
         self._recent_tasks.append(
             (np.array(obs["achieved_goal"], dtype=np.float64), np.array(obs["desired_goal"], dtype=np.float64))
         )

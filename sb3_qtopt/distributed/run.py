@@ -11,7 +11,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_qtopt.common.checks import check_int
+from sb3_qtopt.common.checks import check_int, check_total_timesteps
 from sb3_qtopt.common.wrappers import HGGGoalWrapper
 from sb3_qtopt.distributed.actors import BellmanUpdater, Collector, CollectResult
 from sb3_qtopt.distributed.envs import env_fn_from_vec_env
@@ -181,6 +181,7 @@ class DistributedRun:
         :param progress_bar: Show SB3's progress bar.
         :return: The trained model (the same object).
         """
+        check_total_timesteps(total_timesteps)  # before Ray and its actors start
         model, options = self.model, self.options
         self._reset_state()
         started_ray, original_env = False, model.env

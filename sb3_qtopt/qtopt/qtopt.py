@@ -1,17 +1,24 @@
 """QT-Opt: Q-learning with a CEM maximiser and clipped double-Q over lagged target networks."""
 
+import base64
+import contextlib
 import io
+import json
 import pathlib
 import random
 import warnings
-from collections.abc import Iterable
+import zipfile
+from collections.abc import Iterable, Iterator
 from typing import Any, ClassVar, TypeVar
 
+import cloudpickle
 import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -31,15 +38,20 @@ from torch.nn import functional as F
 
 from sb3_qtopt.buffers.her_hgg_buffer import GOAL_KEYS, GoalReplayBufferSamples, HerHggReplayBuffer
 from sb3_qtopt.common.checks import (
+    check_bool,
     check_buffer_spaces,
     check_finite,
     check_float,
     check_int,
+    check_learning_rate,
+    check_schedule_value,
+    check_total_timesteps,
+    check_train_freq,
     describe_buffer_memory,
 )
-from sb3_qtopt.common.envs import ensure_panda_gym_registered
 from sb3_qtopt.common.files import atomic_write, check_zip_file, load_pickle, resolve_save_path
-from sb3_qtopt.common.wrappers import SeededResetWrapper
+from sb3_qtopt.common.progress import ProgressCallback
+from sb3_qtopt.common.wrappers import SeededResetWrapper, needs_seeded_resets
 from sb3_qtopt.qtopt.cem import q_values_of_action_samples
 from sb3_qtopt.qtopt.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, QTOptPolicy
 
@@ -78,6 +90,124 @@ def merge_policy_aliases(policy_kwargs: dict[str, Any] | None, **aliases: Any) -
             )
         merged[name] = value
     return merged
+
+
+def _check_gradient_steps(gradient_steps: Any) -> None:
+    check_int("gradient_steps", gradient_steps)
+    if gradient_steps < -1:
+        raise ValueError(
+            f"gradient_steps must be >= 0, or -1 for as many gradient steps as env steps collected, got {gradient_steps}"
+        )
+
+
+def _check_target_bounds(target_bounds: Any) -> None:
+    if target_bounds is not None and not (
+        len(target_bounds) == 2
+        and check_float("target_bounds[0]", target_bounds[0]) < check_float("target_bounds[1]", target_bounds[1])
+    ):
+        raise ValueError(f"target_bounds must be (low, high) with low < high, got {target_bounds}")
+
+
+def _check_loss(loss: Any) -> None:
+    if loss not in LOSSES:
+        raise ValueError(f"loss must be one of {sorted(LOSSES)}, got {loss!r}")
+
+
+# What QTOpt cannot run, by argument. Values SB3's off-policy algorithms accept stay accepted: a buffer smaller
+# than a batch (sampled with replacement), gradient_steps 0 (collect only) and -1 (one step per env step).
+SETTING_CHECKS: dict[str, Any] = {
+    "learning_rate": check_learning_rate,
+    "buffer_size": lambda value: check_int("buffer_size", value, minimum=1),
+    "learning_starts": lambda value: check_int("learning_starts", value, minimum=0),
+    "batch_size": lambda value: check_int("batch_size", value, minimum=1),
+    "tau": lambda value: check_float("tau", value, 0.0, 1.0),
+    "gamma": lambda value: check_float("gamma", value, 0.0, 1.0),
+    "train_freq": check_train_freq,
+    "gradient_steps": _check_gradient_steps,
+    "n_steps": lambda value: check_int("n_steps", value, minimum=1),
+    "exploration_epsilon": lambda value: check_float("exploration_epsilon", value, 0.0, 1.0),
+    "lagged_target_interval": lambda value: check_int("lagged_target_interval", value, minimum=1),
+    "loss": _check_loss,
+    "conservative_weight": lambda value: check_float("conservative_weight", value, low=0.0),
+    "conservative_samples": lambda value: check_int("conservative_samples", value, minimum=1),
+    "target_bounds": _check_target_bounds,
+}
+
+
+def check_settings(**settings: Any) -> None:
+    """
+    Refuse settings that QTOpt cannot run with an error naming the argument; the constructor and
+    ``QTOpt.load(**kwargs)`` both call it.
+
+    :param settings: QTOpt arguments by name; names without a check (e.g. ``verbose``) pass.
+    """
+    for name, value in settings.items():
+        if name in SETTING_CHECKS:
+            SETTING_CHECKS[name](value)
+
+
+@contextlib.contextmanager
+def _global_generators_kept() -> Iterator[None]:
+    """Put the process-wide generators back as they were (building networks and SB3's seeding draw from them)."""
+    python, numpy, torch = random.getstate(), np.random.get_state(), th.get_rng_state()
+    cuda = th.cuda.get_rng_state_all() if th.cuda.is_initialized() else None
+    try:
+        yield
+    finally:
+        random.setstate(python)
+        np.random.set_state(numpy)
+        th.set_rng_state(torch)
+        if cuda is not None:
+            th.cuda.set_rng_state_all(cuda)
+
+
+def _check_saved_algorithm(path: str | pathlib.Path | io.BufferedIOBase, custom_objects: dict[str, Any] | None) -> None:
+    """
+    Refuse a zip saved by another algorithm, naming it, before SB3 builds a QTOpt around the other's policy.
+
+    :param path: The model file (or open binary file).
+    :param custom_objects: ``load``'s custom objects (a ``policy_class`` there replaces the saved one).
+    """
+    if custom_objects and "policy_class" in custom_objects:
+        return
+    if isinstance(path, (str, pathlib.Path)):
+        path = pathlib.Path(path)
+        if not path.exists():  # SB3 adds the suffix
+            path = path.with_suffix(".zip")
+        if not path.is_file():
+            return  # SB3 raises its own FileNotFoundError
+        start = None
+    elif path.seekable():
+        start = path.tell()
+    else:
+        return
+    try:
+        with zipfile.ZipFile(path) as archive:
+            entry = json.loads(archive.read("data")).get("policy_class")
+    except (KeyError, ValueError, zipfile.BadZipFile):
+        return  # SB3's load says what is wrong with the file
+    finally:
+        if start is not None:
+            path.seek(start)  # type: ignore[union-attr]
+    if not isinstance(entry, dict):
+        return
+    module = str(entry.get("__module__", ""))
+    if module.split(".")[0] == "sb3_qtopt":
+        return
+    try:
+        policy_class = cloudpickle.loads(base64.b64decode(entry[":serialized:"]))
+    except Exception:  # any failure to rebuild the class means it is not one of ours
+        policy_class = None
+    if isinstance(policy_class, type) and issubclass(policy_class, QTOptPolicy):
+        return  # a user's own QTOptPolicy subclass
+    parts = module.split(".")
+    if len(parts) >= 3 and parts[1] != "common":
+        algorithm = f"a {parts[1].upper()} model (its policy comes from {module}), not a QTOpt one: load it with "
+        algorithm += f"{parts[0]}.{parts[1].upper()}.load()"
+    else:
+        algorithm = f"a model whose policy comes from {module or 'an unknown module'}, not a QTOpt one: load it with "
+        algorithm += "the algorithm that saved it"
+    raise ValueError(f"{path if isinstance(path, pathlib.Path) else 'this file'} holds {algorithm}")
 
 
 class TrainStats:
@@ -125,15 +255,16 @@ class QTOpt(OffPolicyAlgorithm):
     an explicit ``replay_buffer_class`` always wins.
 
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...).
-    :param env: The environment to learn from (if registered in Gym, can be str).
+    :param env: The environment to learn from (if registered in Gym, can be str; a panda-gym id needs ``import panda_gym``
+        first, or the ``"panda_gym:PandaReach-v3"`` form).
     :param learning_rate: Learning rate of the critics' optimizer (may be a schedule).
-    :param buffer_size: Size of the replay buffer.
+    :param buffer_size: Size of the replay buffer (it may be smaller than ``batch_size``: batches are drawn with replacement).
     :param learning_starts: How many steps of the model to collect transitions for before learning starts.
     :param batch_size: Minibatch size for each gradient update.
     :param tau: Polyak coefficient of the target network (between 0 and 1).
     :param gamma: Discount factor.
     :param train_freq: Update the model every ``train_freq`` steps (int or tuple like ``(5, "step")``).
-    :param gradient_steps: Gradient steps after each rollout (``-1``: as many as environment steps).
+    :param gradient_steps: Gradient steps after each rollout (``0``: collect only, ``-1``: as many as environment steps).
     :param action_noise: Optional action noise added to exploratory actions.
     :param replay_buffer_class: Replay buffer class (see the note on goal-conditioned environments).
     :param replay_buffer_kwargs: Keyword arguments for the replay buffer.
@@ -210,30 +341,23 @@ class QTOpt(OffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ):
         # Fail before any environment or network is built.
-        check_int("batch_size", batch_size, minimum=1)
-        check_int("buffer_size", buffer_size, minimum=1)
-        if buffer_size < batch_size:
-            raise ValueError(f"buffer_size ({buffer_size}) must be >= batch_size ({batch_size})")
-        check_int("learning_starts", learning_starts, minimum=0)
-        check_float("tau", tau, 0.0, 1.0)
-        check_float("gamma", gamma, 0.0, 1.0)
-        if not callable(learning_rate):
-            check_float("learning_rate", learning_rate, low=0.0, low_open=True)
-        if gradient_steps != -1:
-            check_int("gradient_steps", gradient_steps, minimum=1)
-        check_float("exploration_epsilon", exploration_epsilon, 0.0, 1.0)
-        check_int("lagged_target_interval", lagged_target_interval, minimum=1)
-        check_float("conservative_weight", conservative_weight, low=0.0)
-        check_int("conservative_samples", conservative_samples, minimum=1)
-        if loss not in LOSSES:
-            raise ValueError(f"loss must be one of {sorted(LOSSES)}, got {loss!r}")
-        if target_bounds is not None and not (
-            len(target_bounds) == 2
-            and check_float("target_bounds[0]", target_bounds[0]) < check_float("target_bounds[1]", target_bounds[1])
-        ):
-            raise ValueError(f"target_bounds must be (low, high) with low < high, got {target_bounds}")
-        if isinstance(env, str):
-            ensure_panda_gym_registered(env)  # ids like "PandaReach-v3" work without importing panda_gym first
+        check_settings(
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            n_steps=n_steps,
+            exploration_epsilon=exploration_epsilon,
+            lagged_target_interval=lagged_target_interval,
+            loss=loss,
+            conservative_weight=conservative_weight,
+            conservative_samples=conservative_samples,
+            target_bounds=target_bounds,
+        )
         policy_kwargs = merge_policy_aliases(
             policy_kwargs,
             n_critics=n_critics,
@@ -299,9 +423,9 @@ class QTOpt(OffPolicyAlgorithm):
 
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
-        # Seeded runs must follow their seed in every episode, not only the first (see SeededResetWrapper);
-        # a VecEnv is the caller's to wrap.
-        if isinstance(env, gym.Env) and not is_wrapped(env, SeededResetWrapper):
+        # Only an env that needs it (see needs_seeded_resets) gets SeededResetWrapper, so that a seeded run follows
+        # its seed in every episode; other envs stay as given, and a VecEnv is the caller's to wrap.
+        if isinstance(env, gym.Env) and needs_seeded_resets(env) and not is_wrapped(env, SeededResetWrapper):
             env = SeededResetWrapper(env)
         return OffPolicyAlgorithm._wrap_env(env, verbose, monitor_wrapper)
 
@@ -371,29 +495,42 @@ class QTOpt(OffPolicyAlgorithm):
     def load(  # type: ignore[override]
         cls: type[SelfQTOpt],
         path: str | pathlib.Path | io.BufferedIOBase,
-        env: GymEnv | None = None,
+        env: GymEnv | str | None = None,
         device: th.device | str = "auto",
         custom_objects: dict[str, Any] | None = None,
         print_system_info: bool = False,
         force_reset: bool = True,
+        restore_rng: bool = False,
         **kwargs: Any,
     ) -> SelfQTOpt:
         """
         Load a model as SB3 does; a truncated or damaged file raises :class:`~sb3_qtopt.common.files.CorruptFileError`.
 
+        The process-wide random generators (``random``, ``numpy.random``, PyTorch, CUDA) are left as they were,
+        unless ``restore_rng=True``.
+
         :param path: Path of the saved model (or open binary file).
-        :param env: Environment to attach (needed to continue training and by HER buffers).
+        :param env: Environment to attach (needed to continue training and by HER buffers), or a Gymnasium env id.
         :param device: Device on which the model is loaded.
         :param custom_objects: Objects replacing saved ones at load time (see SB3's ``load``).
         :param print_system_info: Print the system info of the saving and loading machines.
         :param force_reset: Reset the env before the next ``learn()``.
-        :param kwargs: Attributes to change in the loaded model.
+        :param restore_rng: Restore the saved run's random state (process-wide generators, action space, the env
+            wrappers' resume state), so that ``learn(reset_num_timesteps=False)`` continues the saved run exactly.
+        :param kwargs: Attributes to change in the loaded model, checked as the constructor checks them.
         :return: The loaded model.
         """
+        check_bool("restore_rng", restore_rng)
+        check_settings(**kwargs)
         if isinstance(path, (str, pathlib.Path)):
             check_zip_file(path)
-        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        model._restore_resume_state()
+        _check_saved_algorithm(path, custom_objects)
+        if isinstance(env, str):
+            env = maybe_make_env(env, verbose=0)  # as the constructor takes env ids
+        with _global_generators_kept():
+            model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if restore_rng:
+            model._restore_resume_state()
         return model
 
     def _capture_resume_state(self) -> dict[str, Any]:
@@ -623,7 +760,8 @@ class QTOpt(OffPolicyAlgorithm):
         :param deterministic: Whether to return the deterministic CEM action.
         :return: The action(s) and the (unused) state.
         """
-        check_finite("observation", observation, " given to predict()")
+        if not isinstance(observation, tuple):  # an (obs, info) tuple gets SB3's "mixing Gym API" error
+            check_finite("observation", observation, " given to predict()")
         actions, state = self.policy.predict(observation, state, episode_start, deterministic)
         if deterministic or self.exploration_epsilon <= 0:
             return actions, state
@@ -677,6 +815,7 @@ class QTOpt(OffPolicyAlgorithm):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfQTOpt:
+        check_total_timesteps(total_timesteps)
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
@@ -685,6 +824,20 @@ class QTOpt(OffPolicyAlgorithm):
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
+
+    def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
+        # A schedule that returns NaN would otherwise surface as a NaN loss blamed on the data.
+        progress = self._current_progress_remaining
+        check_schedule_value("learning_rate", self.lr_schedule(progress), progress)
+        super()._update_learning_rate(optimizers)
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        # SB3's bar of progress_bar=True shows nothing in a log file until the end; ProgressCallback writes lines there.
+        callback = super()._init_callback(callback, progress_bar=False)
+        if progress_bar:
+            callback = CallbackList([callback, ProgressCallback()])
+            callback.init_callback(self)
+        return callback
 
     def _excluded_save_params(self) -> list[str]:
         return [
