@@ -185,6 +185,13 @@ def test_sb3_subclassed_space_env_and_float_total_timesteps():
     assert model.num_timesteps == 100
 
 
+def test_float_learning_starts_and_total_timesteps_as_sb3_takes_them():
+    # rl-zoo3 files write 1e4-style numbers; SB3 compares both with num_timesteps
+    model = QTOpt("MlpPolicy", "Pendulum-v1", learning_starts=1e1, batch_size=8, **FAST)
+    model.learn(3e1)
+    assert model.num_timesteps == 30 and model._n_updates == 20
+
+
 # ---------------------------------------------------------------------------------- least surprise
 def _global_states() -> tuple:
     return random.getstate(), np.random.get_state()[1].copy(), th.get_rng_state().clone()

@@ -71,8 +71,8 @@ def check_train_freq(train_freq: Any) -> None:
             raise ValueError(f"train_freq's unit must be 'step' or 'episode', got {unit!r}") from None
     else:
         frequency = train_freq
-    # ValueError, not TypeError, for a wrong type too: SB3's own train_freq check raises ValueError.
-    if isinstance(frequency, bool) or not isinstance(frequency, numbers.Integral):
+    # A Python int, and ValueError for a wrong type too, as SB3's own train_freq check (a NumPy int fails there).
+    if isinstance(frequency, bool) or not isinstance(frequency, int):
         kind = type(frequency).__name__
         raise ValueError(f"train_freq must be an int (or an (int, unit) tuple), got {frequency!r} ({kind})")
     if frequency < 1:

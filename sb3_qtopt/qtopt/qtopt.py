@@ -118,7 +118,8 @@ def _check_loss(loss: Any) -> None:
 SETTING_CHECKS: dict[str, Any] = {
     "learning_rate": check_learning_rate,
     "buffer_size": lambda value: check_int("buffer_size", value, minimum=1),
-    "learning_starts": lambda value: check_int("learning_starts", value, minimum=0),
+    # SB3 only compares it with num_timesteps, so a float such as 1e4 (from a yml file) runs as well
+    "learning_starts": lambda value: check_float("learning_starts", value, low=0.0),
     "batch_size": lambda value: check_int("batch_size", value, minimum=1),
     "tau": lambda value: check_float("tau", value, 0.0, 1.0),
     "gamma": lambda value: check_float("gamma", value, 0.0, 1.0),
