@@ -1,4 +1,10 @@
-"""Environment registration done lazily, where an env is made (panda-gym imports pybullet, gymnasium-robotics MuJoCo)."""
+"""
+Environment registration done lazily, where an env is made (panda-gym imports pybullet, gymnasium-robotics MuJoCo).
+
+These are for the env-making helpers (evaluation, expert rollouts, the distributed collectors, the quick start,
+the benchmarks); ``QTOpt`` itself registers nothing, as SB3's algorithms do: make a Panda env after
+``import panda_gym``, or pass the id as ``"panda_gym:PandaReach-v3"`` (Gymnasium imports the module).
+"""
 
 import contextlib
 import io
