@@ -234,7 +234,7 @@ def test_a_model_saved_with_the_removed_options_at_their_defaults_still_loads(tm
 def test_a_model_saved_with_a_removed_option_in_use_fails_naming_it(tmp_path, name, value):
     point_model().save(tmp_path / "model.zip")
     with_saved_policy_kwargs(tmp_path / "model.zip", **{name: value})
-    with pytest.raises(ValueError, match=f"saved with {name}={value}, which sb3-qtopt removed after 0.1.0"):
+    with pytest.raises(ValueError, match=f"saved with {name}={value}, an option that sb3-qtopt .* no longer has"):
         QTOpt.load(tmp_path / "model.zip", env=PointGoalEnv(episode_length=10))
 
 

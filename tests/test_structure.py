@@ -3,6 +3,7 @@
 import ast
 import itertools
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -90,3 +91,24 @@ def test_the_distributed_package_does_not_import_the_zoo():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
     assert json.loads(result.stdout.strip().splitlines()[-1]) == []
+
+
+def option_flags(help_text: str) -> set[str]:
+    """Every flag an argparse help lists in its options sections (``-h, --help``: both)."""
+    flags = set()
+    for line in help_text.splitlines():
+        if line.startswith("  -"):
+            flags.update(re.findall(r"(?:^|, )(--?[\w-]+)", line.strip().split("  ")[0]))
+    return flags
+
+
+def test_distributed_train_help_lists_its_own_and_every_rl_zoo3_train_flag():
+    def help_of(module: str) -> str:
+        command = [sys.executable, "-m", module, "--help"]
+        return subprocess.run(command, capture_output=True, text=True, timeout=300, check=True).stdout
+
+    zoo_flags = option_flags(help_of("rl_zoo3.train"))
+    flags = option_flags(help_of("sb3_qtopt.distributed.train"))
+    assert {"--eval-freq", "-n", "--n-timesteps", "-params", "--save-freq", "-f"} <= zoo_flags
+    own = {"--n-collectors", "--n-bellman-updaters", "--envs-per-collector", "--ray-address", "--conf"}
+    assert own <= flags and zoo_flags <= flags, sorted(zoo_flags - flags)

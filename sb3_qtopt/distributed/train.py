@@ -1,109 +1,21 @@
-"""rl-zoo3 training through ``distributed.learn``: ``python -m sb3_qtopt.distributed.train --env ENV [...]``.
+"""``python -m sb3_qtopt.distributed.train --env ENV [...]``: rl-zoo3's ``train`` with ``distributed.learn``.
 
-Everything rl-zoo3's ``train`` does (hyperparameters from ``hyperparams/qtopt.yml``, env wrappers, callbacks,
-evaluation, checkpoints, saving under ``-f logs/``) stays the zoo's; only the model's ``learn`` is replaced by the
-distributed one. Options of this script come first, every other argument goes to ``rl_zoo3.train`` as it is::
-
-    python -m sb3_qtopt.distributed.train --env PandaPickAndPlace-v3 --n-collectors 2 -n 150000 --seed 0
-    python -m sb3_qtopt.distributed.train --env PandaPush-v3 --ray-address auto --eval-freq 5000
+Options of this command (``--n-collectors``, ``--n-bellman-updaters``, ``--envs-per-collector``, ``--ray-address``,
+``--conf``) come first, every other argument is ``rl_zoo3.train``'s; ``--help`` lists both. The rl-zoo3 glue is
+:mod:`zoo_plugin.distributed_train`, imported only when the command runs: ``sb3_qtopt.distributed`` never imports
+rl-zoo3.
 """
-
-import argparse
-import sys
-from typing import Any
-
-from sb3_qtopt.distributed.run import learn
-
-
-class DistributedModel:
-    """
-    The model as rl-zoo3's ``ExperimentManager`` sees it: ``learn()`` is ``distributed.learn``, every other
-    attribute is the model's (a proxy rather than an attribute set on the model, which ``save()`` would pickle).
-
-    :param model: The QTOpt model the zoo built.
-    :param options: Arguments of ``distributed.learn`` (``n_collectors``, ``ray_address``...).
-    """
-
-    def __init__(self, model: Any, **options: Any) -> None:
-        self._model = model
-        self._options = options
-
-    def learn(
-        self,
-        total_timesteps: int,
-        callback: Any = None,
-        log_interval: int | None = 4,
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-        **_: Any,
-    ) -> Any:
-        return learn(
-            self._model,
-            total_timesteps,
-            callback=callback,
-            progress_bar=progress_bar,
-            log_interval=log_interval,
-            reset_num_timesteps=reset_num_timesteps,
-            **self._options,
-        )
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._model, name)
-
-
-def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
-    """
-    :param argv: Command-line arguments (without the program name).
-    :return: This script's options and the arguments left for ``rl_zoo3.train``.
-    """
-    parser = argparse.ArgumentParser(description="Train QT-Opt with rl-zoo3 through sb3_qtopt.distributed.learn")
-    parser.add_argument("--env", required=True, help="environment id (an entry of the yml)")
-    parser.add_argument("--n-collectors", type=int, default=1)
-    parser.add_argument("--n-bellman-updaters", type=int, default=1)
-    parser.add_argument("--envs-per-collector", type=int, default=1)
-    parser.add_argument("--ray-address", default=None, help="'auto' or 'ray://host:port' (default: a local Ray)")
-    parser.add_argument("--conf", default=None, help="hyperparameter yml (default: the installed hyperparams/qtopt.yml)")
-    args, rest = parser.parse_known_args(argv)
-    if any(flag in rest for flag in ("-optimize", "--optimize-hyperparameters")):
-        parser.error("hyperparameter search runs through python -m rl_zoo3.train (one synchronous learner per trial)")
-    return args, rest
 
 
 def main(argv: list[str] | None = None) -> None:
     """
+    Run the command.
+
     :param argv: Command-line arguments (default: ``sys.argv[1:]``).
     """
-    args, rest = parse_args(sys.argv[1:] if argv is None else argv)
-    import rl_zoo3.train  # registers the qtopt algorithm (zoo_plugin's import hook)
-    from rl_zoo3.exp_manager import ExperimentManager
+    from zoo_plugin.distributed_train import main as zoo_main
 
-    from zoo_plugin import default_hyperparams_file
-
-    conf = args.conf or default_hyperparams_file()
-    options = dict(
-        n_collectors=args.n_collectors,
-        n_bellman_updaters=args.n_bellman_updaters,
-        ray_address=args.ray_address,
-        envs_per_collector=args.envs_per_collector,
-    )
-    original = ExperimentManager.setup_experiment
-
-    def setup_experiment(self: Any) -> Any:
-        result = original(self)
-        if result is None or result[0] is None:
-            return result
-        return DistributedModel(result[0], **options), result[1]
-
-    # rl_zoo3.train builds everything and then calls exp_manager.learn(model) and save_trained_model(model):
-    # handing it the proxy is the one change.
-    ExperimentManager.setup_experiment = setup_experiment  # type: ignore[method-assign]
-    saved_argv = sys.argv
-    sys.argv = [saved_argv[0], "--algo", "qtopt", "--env", args.env, *(["-conf", str(conf)] if conf else []), *rest]
-    try:
-        rl_zoo3.train.train()
-    finally:
-        sys.argv = saved_argv
-        ExperimentManager.setup_experiment = original  # type: ignore[method-assign]
+    zoo_main(argv)
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from torch import nn
 from sb3_qtopt.common.checks import check_bool, check_float, check_int
 from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize, q_values_of_action_samples
 from sb3_qtopt.qtopt.normalization import NormalizedExtractor
+from sb3_qtopt.version import __version__
 
 
 def critic_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[int]:
@@ -48,7 +49,7 @@ def critic_net_arch(net_arch: list[int] | dict[str, list[int]] | None) -> list[i
 
 ACTION_HEADS = ("first", "mean", "min")
 
-# Options that the policy had up to sb3-qtopt 0.1.0, with the value that left the policy as it is now. A model saved
+# Options that the policy no longer has, with the value that left the policy as it is now. A model saved
 # with that value still loads (the value is ignored); any other value is refused, since the policy it describes no
 # longer exists.
 REMOVED_OPTIONS: dict[str, Any] = {
@@ -75,8 +76,8 @@ def check_removed_options(options: dict[str, Any]) -> None:
         harmless = name in ("acting_snapshot_interval", "explore_with_snapshots") and not options.get("acting_snapshots")
         if value != REMOVED_OPTIONS[name] and not harmless:
             raise ValueError(
-                f"This model was saved with {name}={value!r}, which sb3-qtopt removed after 0.1.0 (its results did "
-                f"not support it); load it with the sb3-qtopt version that saved it, or train again without {name}"
+                f"This model was saved with {name}={value!r}, an option that sb3-qtopt {__version__} no longer has (its "
+                f"results did not support it): load it with the sb3-qtopt version that saved it, or train again without it"
             )
 
 
@@ -130,6 +131,8 @@ class QTOptPolicy(BasePolicy):
         std, clipped to ``[-5, 5]``, as the HER reference code does.
     :param action_penalty: The acting CEM maximises ``Q(s, a) - action_penalty * |a|^2``, so that of near-equal
         actions the gentler one is taken (0: the plain argmax); the Bellman targets keep the plain one.
+    :param removed_options: Options of older versions (``REMOVED_OPTIONS``), which their saved models may hold: ignored
+        at their old default, refused otherwise.
     """
 
     critic: ContinuousCritic
