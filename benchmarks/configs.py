@@ -1,11 +1,17 @@
 """Named experiment configurations of the results grid (paper Fig. 5-8 and the headline).
 
-Each configuration is a function of the seed that builds the model and the callbacks to run before
+The recipes come from the zoo's hyperparameter files, their one home: a configuration that trains a shipped
+recipe is built from its ``hyperparams/qtopt.yml`` or ``hyperparams/qtopt_paper.yml`` entry (:func:`from_recipe`),
+and the ablations and levers of the grid change one recipe in a named way (:func:`with_levers`). What the zoo
+cannot say is the benchmark's: the budget (and so the buffer's capacity), the seeds and the evaluation protocol
+(``run.py``). Each configuration is a function of the seed that builds the model and the callbacks to run before
 learning (e.g. the PD-expert pre-fill). Budgets count environment steps *including* offline steps.
 """
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -17,6 +23,11 @@ from stable_baselines3.her import HerReplayBuffer
 
 from sb3_qtopt import EnergyDynamicBuffer, HerHggReplayBuffer, HGGCallback, HGGGoalWrapper, QTOpt, SeededResetWrapper
 from sb3_qtopt.common.envs import ensure_env_registered
+from sb3_qtopt.qtopt.qtopt import POLICY_ALIASES
+from zoo_plugin.recipes import constructor_kwargs, named_specs, read_entry
+
+PAPER_FILE = "qtopt_paper.yml"
+ZOO_FILE = "qtopt.yml"
 
 
 @dataclass
@@ -33,22 +44,28 @@ class Experiment:
     :param offline_steps: PD-expert offline steps (0: online only).
     :param offline_mode: PD data mixture preset.
     :param eval_freq: Online environment steps between evaluations.
-    :param model_kwargs: Extra keyword arguments of the algorithm.
-    :param buffer_kwargs: Extra keyword arguments of the replay buffer.
+    :param model_kwargs: Keyword arguments of the algorithm: all of them for a configuration built from a recipe,
+        else the ones that differ from ``QTOPT_KWARGS`` / ``TQC_KWARGS``.
+    :param buffer_kwargs: Keyword arguments of the replay buffer: all of them for a configuration built from a
+        recipe, else the ones added to the HER defaults (and ``DYNAMIC_KWARGS`` for ``"dynamic"``).
     :param description: What the configuration stands for in the paper.
     :param same_run_as: Another configuration that differs only in its budget (and so in the buffer's
         capacity, which matters only once the buffer is full): its runs, cut at this budget, count as
         runs of this one in the report, so the grid does not train the same thing twice.
     :param distributed: Train through ``sb3_qtopt.distributed.learn`` with these arguments (``n_collectors``,
         ``n_bellman_updaters``, options); ``None``: ``model.learn``.
+    :param recipe: ``"FILE ENV_ID"``, the yml entry the configuration is built from (or changes); ``None``: built
+        from the defaults above.
+    :param pretrain_steps: Offline pre-training gradient steps after the offline data (QTOpt only; 0: none).
+    :param hgg_kwargs: Keyword arguments of :class:`sb3_qtopt.HGGCallback`.
     """
 
     env_id: str
     budget: int
     algo: str = "qtopt"
-    buffer: str = "dynamic"
+    buffer: str = "her"
     hgg: bool = False
-    offline_steps: int = 30_000
+    offline_steps: int = 0
     offline_mode: str = "paper"
     eval_freq: int = 5_000
     model_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -56,22 +73,150 @@ class Experiment:
     description: str = ""
     same_run_as: str | None = None
     distributed: dict[str, Any] | None = None
+    recipe: str | None = None
+    pretrain_steps: int = 0
+    hgg_kwargs: dict[str, Any] = field(default_factory=dict)
 
 
-QTOPT_KWARGS: dict[str, Any] = dict(
-    learning_rate=1e-3,
-    batch_size=256,
-    gamma=0.95,
-    # Faster targets than QT-Opt's defaults: with tau=0.005, a lagged copy every 1000 steps and a minimum
-    # over all four heads, PickAndPlace values sank below the -1/(1-gamma) floor (runs "*_v0_*").
-    tau=0.05,
-    lagged_target_interval=200,
-    target_bounds=(-1 / (1 - 0.95), 0.0),
-    learning_starts=1_000,
-    exploration_epsilon=0.2,
-    policy_kwargs=dict(net_arch=[256, 256]),
-)
-PRETRAIN_GRADIENT_STEPS = 5_000
+BUFFER_NAMES: dict[type, str] = {HerReplayBuffer: "her", HerHggReplayBuffer: "normal", EnergyDynamicBuffer: "dynamic"}
+# The callbacks a recipe may list, in the order the runner applies them, with the arguments the benchmark takes over.
+RECIPE_CALLBACKS = {
+    "sb3_qtopt.PDExpertCallback": {"n_offline_steps", "mode"},
+    "sb3_qtopt.HGGCallback": None,  # any argument, given to HGGCallback as is
+    "sb3_qtopt.OfflinePretrainCallback": {"gradient_steps"},
+}
+# Entry keys the runner cannot follow (it makes one env, without normalisation or frame stacking).
+UNSUPPORTED_KEYS = ("n_envs", "normalize", "frame_stack", "vec_env_wrapper", "env_kwargs", "monitor_kwargs")
+HER_KEYS = ("n_sampled_goal", "goal_selection_strategy")
+
+
+def from_recipe(
+    file: str | Path, env_id: str, budget: int, description: str, folder: Path | None = None, **fields: Any
+) -> Experiment:
+    """
+    The configuration that trains one yml entry, for the benchmark's budget.
+
+    The buffer's capacity is the benchmark's (``budget + 1000``, see :func:`build`), the entry's
+    ``n_timesteps`` is not used (the budget is), and every env is wrapped in ``SeededResetWrapper`` (the
+    protocol: a run's episodes are a function of its seed); everything else comes from the entry.
+
+    :param file: ``"qtopt.yml"`` or ``"qtopt_paper.yml"``.
+    :param env_id: The entry (an environment id).
+    :param budget: Environment steps in total, offline steps included.
+    :param description: What the configuration stands for.
+    :param folder: Folder to read ``file`` from (default: the shipped files, ``zoo_plugin.hyperparams_file``).
+    :param fields: Other fields of :class:`Experiment`.
+    :return: The configuration.
+    """
+    entry = read_entry(env_id, file if folder is None else Path(folder) / file)
+    name = f"{Path(file).name} {env_id}"
+    unsupported = [key for key in UNSUPPORTED_KEYS if entry.get(key) not in (None, 1, {})]
+    if entry.get("policy") != "MultiInputPolicy" or unsupported:
+        raise ValueError(f"{name}: the runner trains MultiInputPolicy on one plain env; the entry sets {unsupported}")
+    kwargs = constructor_kwargs(entry)
+    kwargs.pop("buffer_size", None)  # the benchmark's: its budget
+    buffer_class = kwargs.pop("replay_buffer_class")
+    buffer_kwargs = dict(kwargs.pop("replay_buffer_kwargs", None) or {})
+    recipe: dict[str, Any] = dict(
+        buffer=BUFFER_NAMES[buffer_class], offline_steps=0, pretrain_steps=0, hgg=False, hgg_kwargs={}, offline_mode="paper"
+    )
+    callbacks = named_specs(entry.get("callback"))
+    order = [callback for callback, _ in callbacks]
+    if order != [callback for callback in RECIPE_CALLBACKS if callback in order]:
+        raise ValueError(f"{name}: the runner takes the callbacks {list(RECIPE_CALLBACKS)} in this order, got {order}")
+    for callback, callback_kwargs in callbacks:
+        taken = RECIPE_CALLBACKS[callback]
+        if taken is not None and not set(callback_kwargs) <= taken:
+            raise ValueError(f"{name}: {callback} takes {sorted(taken)} in the runner, got {sorted(callback_kwargs)}")
+        if callback == "sb3_qtopt.PDExpertCallback":
+            recipe["offline_steps"] = callback_kwargs["n_offline_steps"]
+            recipe["offline_mode"] = callback_kwargs.get("mode", "paper")
+        elif callback == "sb3_qtopt.HGGCallback":
+            recipe.update(hgg=True, hgg_kwargs=callback_kwargs)
+        else:
+            recipe["pretrain_steps"] = callback_kwargs["gradient_steps"]
+    wrappers = [wrapper for wrapper, _ in named_specs(entry.get("env_wrapper"))]
+    expected = (
+        ["sb3_qtopt.SeededResetWrapper", "sb3_qtopt.HGGGoalWrapper"] if recipe["hgg"] else ["sb3_qtopt.SeededResetWrapper"]
+    )
+    if any(wrapper not in expected for wrapper in wrappers):
+        raise ValueError(f"{name}: the runner wraps the env in {expected}, the entry in {wrappers}")
+    return Experiment(
+        env_id,
+        budget,
+        model_kwargs=kwargs,
+        buffer_kwargs=buffer_kwargs,
+        description=description,
+        recipe=name,
+        **{**recipe, **fields},
+    )
+
+
+def with_levers(
+    base: Experiment,
+    description: str,
+    model_kwargs: dict[str, Any] | None = None,
+    buffer_kwargs: dict[str, Any] | None = None,
+    **fields: Any,
+) -> Experiment:
+    """
+    A configuration that changes another one: its model and buffer arguments updated, ``policy_kwargs`` key by key.
+
+    :param base: The configuration it changes (a recipe, or one built on a recipe).
+    :param description: What the configuration stands for.
+    :param model_kwargs: Arguments of the algorithm to set (``policy_kwargs``: the keys to set in the base's).
+    :param buffer_kwargs: Arguments of the replay buffer to set.
+    :param fields: Other fields of :class:`Experiment` to set.
+    :return: The new configuration (``base`` is not changed).
+    """
+    kwargs = dict(base.model_kwargs)
+    levers = dict(model_kwargs or {})
+    if "policy_kwargs" in levers:
+        policy_kwargs = {**kwargs.get("policy_kwargs", {}), **levers.pop("policy_kwargs")}
+        # A CEM or ensemble setting given in policy_kwargs replaces the recipe's top-level alias of it.
+        for key in POLICY_ALIASES:
+            if key in policy_kwargs:
+                kwargs.pop(key, None)
+        kwargs["policy_kwargs"] = policy_kwargs
+    kwargs.update(levers)
+    return dataclasses.replace(
+        base,
+        model_kwargs=kwargs,
+        buffer_kwargs={**base.buffer_kwargs, **(buffer_kwargs or {})},
+        description=description,
+        same_run_as=fields.pop("same_run_as", None),
+        **fields,
+    )
+
+
+def normal_buffer(paper: Experiment, description: str, **fields: Any) -> Experiment:
+    """
+    The paper's recipe with a normal buffer: HerHggReplayBuffer holding offline + online data, sampled uniformly.
+
+    :param paper: The paper's recipe (``qtopt_paper.yml``).
+    :param description: What the configuration stands for.
+    :param fields: Other fields of :class:`Experiment` to set.
+    :return: The configuration (its buffer keeps the recipe's HER settings only).
+    """
+    her = {key: value for key, value in paper.buffer_kwargs.items() if key in HER_KEYS}
+    return dataclasses.replace(
+        paper,
+        buffer="normal",
+        buffer_kwargs=her,
+        description=description,
+        same_run_as=fields.pop("same_run_as", None),
+        **fields,
+    )
+
+
+def _paper_kwargs() -> dict[str, Any]:
+    """The QTOpt arguments of the paper's recipe (``qtopt_paper.yml``), without the buffer's."""
+    return from_recipe(PAPER_FILE, "PandaPickAndPlace-v3", 1, "").model_kwargs
+
+
+# The paper recipe's QTOpt settings: the base of the configurations built without a recipe (tests, FetchReach,
+# benchmarks/distributed.py).
+QTOPT_KWARGS: dict[str, Any] = _paper_kwargs()
 # sb3-contrib's zoo HER defaults use batch 2048 and 3x512 nets: far too slow on 2 CPU cores, so the
 # baseline keeps the zoo's gamma/tau/lr/HER settings with the same network and batch as QTOpt.
 TQC_KWARGS: dict[str, Any] = dict(
@@ -82,31 +227,18 @@ TQC_KWARGS: dict[str, Any] = dict(
     learning_starts=1_000,
     policy_kwargs=dict(net_arch=[256, 256], n_critics=2),
 )
-DYNAMIC_KWARGS: dict[str, Any] = dict(energy_sampling_prob=0.25, clip_energy=0.5, offline_sample_ratio=0.2)
+HER_KWARGS: dict[str, Any] = dict(n_sampled_goal=4, goal_selection_strategy="future")
 
 # Issue 13's v3 (with the buffer's relabel_dones=True): act on the mean of the Q-heads.
-V3_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs=dict(net_arch=[256, 256], action_heads="mean"))
-# v3 with the critics' inputs (observation and goals) normalised by their running mean/std, clipped at 5 (the
-# zoo's PandaPickAndPlace-v3 and PandaPush-v3 entries).
-V5_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs={**V3_MODEL_KWARGS["policy_kwargs"], "normalize_observations": True})
-# v5 acting on Q(s, a) - 0.2 |a|^2 (the zoo's PandaPush-v3 and PandaPickAndPlace-v3 entries: v18 / v19).
-V18_MODEL_KWARGS: dict[str, Any] = dict(policy_kwargs={**V5_MODEL_KWARGS["policy_kwargs"], "action_penalty": 0.2})
-# v3 acting with a wider CEM search (the zoo's PandaPickAndPlace-v3 entry until v5).
-V8_MODEL_KWARGS: dict[str, Any] = dict(
-    policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", cem_samples=256, cem_elites=10, cem_iterations=3)
-)
-
+V3_LEVERS: dict[str, Any] = dict(policy_kwargs=dict(action_heads="mean"))
+# v3 with the critics' inputs (observation and goals) normalised by their running mean/std, clipped at 5.
+V5_LEVERS: dict[str, Any] = dict(policy_kwargs=dict(action_heads="mean", normalize_observations=True))
+# v3 acting with a wider CEM search.
+V8_LEVERS: dict[str, Any] = dict(policy_kwargs=dict(action_heads="mean", cem_samples=256, cem_elites=10, cem_iterations=3))
 # v8 with a wider Bellman-target search: 32 samples, 4 elites, 2 iterations instead of 16 / 4 / 1.
-V13_MODEL_KWARGS: dict[str, Any] = dict(
-    policy_kwargs={**V8_MODEL_KWARGS["policy_kwargs"], "target_cem_samples": 32, "target_cem_iterations": 2}
+V13_LEVERS: dict[str, Any] = dict(
+    policy_kwargs={**V8_LEVERS["policy_kwargs"], "target_cem_samples": 32, "target_cem_iterations": 2}
 )
-
-# v8 with one acting snapshot of the online critic, taken every 5k gradient steps.
-V11_POLICY_KWARGS: dict[str, Any] = {
-    **V8_MODEL_KWARGS["policy_kwargs"],
-    "acting_snapshots": 1,
-    "acting_snapshot_interval": 5000,
-}
 
 
 def linear_decay(start: float, end: float) -> Callable[[float], float]:
@@ -120,47 +252,6 @@ def linear_decay(start: float, end: float) -> Callable[[float], float]:
     return lambda progress_remaining: end + (start - end) * progress_remaining
 
 
-def relabelled(env_id: str, budget: int, model_kwargs: dict[str, Any], description: str, **fields: Any) -> "Experiment":
-    """
-    A normal-buffer configuration with terminal relabelled successes (``relabel_dones=True``), issue 13's base.
-
-    :param env_id: Environment id.
-    :param budget: Environment steps in total, offline steps included.
-    :param model_kwargs: Extra keyword arguments of QTOpt.
-    :param description: What the configuration stands for.
-    :param fields: Other fields of :class:`Experiment`.
-    :return: The configuration.
-    """
-    return Experiment(
-        env_id,
-        budget,
-        buffer="normal",
-        buffer_kwargs=dict(relabel_dones=True),
-        model_kwargs=model_kwargs,
-        description=description,
-        **fields,
-    )
-
-
-def utd2_distributed(env_id: str, model_kwargs: dict[str, Any], description: str) -> "Experiment":
-    """
-    A :func:`relabelled` configuration with 2 gradient steps per env step, trained through ``distributed.learn``
-    (1 collector + 1 Bellman updater), so that it costs about the wall time of a synchronous run on one core.
-
-    :param env_id: Environment id.
-    :param model_kwargs: Extra keyword arguments of QTOpt (``gradient_steps`` is set to 2).
-    :param description: What the configuration stands for.
-    :return: The configuration.
-    """
-    return relabelled(
-        env_id,
-        BUDGET,
-        {**model_kwargs, "gradient_steps": 2},
-        description,
-        distributed=dict(n_collectors=1, n_bellman_updaters=1),
-    )
-
-
 PICK = "PandaPickAndPlace-v3"
 PUSH = "PandaPush-v3"
 FETCH_PICK = "FetchPickAndPlace-v4"
@@ -168,271 +259,239 @@ FETCH_PUSH = "FetchPush-v4"
 BUDGET = 150_000
 ABLATION_BUDGET = 60_000
 
-EXPERIMENTS: dict[str, Experiment] = {
-    "pickplace_full_her": Experiment(PICK, BUDGET, description="headline: PD 30k + dynamic buffer + HER + EBP"),
-    "pickplace_full_hgg": Experiment(PICK, BUDGET, hgg=True, description="headline: PD 30k + dynamic buffer + HGG + EBP"),
-    "pickplace_full_her_conservative": Experiment(
-        PICK,
-        BUDGET,
-        model_kwargs=dict(conservative_weight=0.1, conservative_samples=4),
-        description="headline + conservative penalty 0.1",
-    ),
-    "pickplace_normal_her": Experiment(
-        PICK, BUDGET, buffer="normal", description="headline with a normal buffer: offline data kept, sampled uniformly"
-    ),
-    "pickplace_tqc_her": Experiment(PICK, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="TQC + HER"),
-    # Issue 13 candidates (learning quality): each adds levers to the normal-buffer headline.
-    "pickplace_v1_relabel_ln": Experiment(
-        PICK,
-        BUDGET,
-        buffer="normal",
-        buffer_kwargs=dict(relabel_dones=True),
-        model_kwargs=dict(policy_kwargs=dict(net_arch=[256, 256], layer_norm=True)),
-        description="normal buffer + terminal relabelled successes + LayerNorm critics",
-    ),
-    "pickplace_v2_relabel": Experiment(
-        PICK,
-        BUDGET,
-        buffer="normal",
-        buffer_kwargs=dict(relabel_dones=True),
-        description="normal buffer + terminal relabelled successes",
-    ),
-    "pickplace_v3_relabel_mean_heads": relabelled(
-        PICK,
-        BUDGET,
-        V3_MODEL_KWARGS,
-        "normal buffer + terminal relabelled successes + acting on the mean of the Q-heads",
-        same_run_as="pickplace_v3_300k",
-    ),
-    # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
-    "pickplace_v3_300k": relabelled(PICK, 2 * BUDGET, V3_MODEL_KWARGS, "v3 recipe run to 300k env steps"),
-    "pickplace_v4_lr_decay": relabelled(
-        PICK,
-        BUDGET,
-        {**V3_MODEL_KWARGS, "learning_rate": linear_decay(1e-3, 1e-4)},
-        "v3 + learning rate decayed linearly from 1e-3 to 1e-4 (against late-run policy churn)",
-    ),
-    "pickplace_v5_obs_norm": relabelled(
-        PICK,
-        BUDGET,
-        V5_MODEL_KWARGS,
-        "v3 + running mean/std normalisation of observations and goals (clip 5, as the HER reference)",
-        same_run_as="pickplace_v5_300k",
-    ),
-    # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
-    "pickplace_v5_300k": relabelled(PICK, 2 * BUDGET, V5_MODEL_KWARGS, "v5 recipe run to 300k env steps"),
-    # Twice the gradient steps per env step; through distributed.learn (1 collector + 1 updater) its wall time on
-    # 2 cores is about a synchronous v3 run's on one (docs/lab/distributed.md, run 8: 2.1x the env steps/s).
-    "pickplace_v6_utd2_distributed": utd2_distributed(
-        PICK, V3_MODEL_KWARGS, "v3 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
-    ),
-    # RLPD's symmetric sampling (Ball et al., 2023): half of every batch from the offline data, all run long (the
-    # normal buffer's share falls from 100% to 20% as online data comes in). No energy prioritisation, no retirement.
-    "pickplace_v7_symmetric": Experiment(
-        PICK,
-        BUDGET,
-        buffer="dynamic",
-        buffer_kwargs=dict(dynamic=False, energy_sampling_prob=0.0, offline_sample_ratio=0.5, relabel_dones=True),
-        model_kwargs=V3_MODEL_KWARGS,
-        description="v3 with half of every batch from the offline data all run (RLPD's symmetric sampling)",
-    ),
-    # A wider acting search (4x the samples, 3 iterations): re-evaluating trained v3-style models with it raised
-    # their success by 0.02-0.09 (benchmarks/acting_cem.py, README); here it acts so from the first step on.
-    "pickplace_v8_acting_cem": relabelled(
-        PICK,
-        BUDGET,
-        V8_MODEL_KWARGS,
-        "v3 acting with a wider CEM search (256 samples, 10 elites, 3 iterations instead of 64 / 6 / 2)",
-    ),
-    # HER-compatible n-step returns (issue 13's lever list): 3 rewards of the episode under the sample's own goal,
-    # cut at the first success; the rest of v8 unchanged.
-    "pickplace_v9_n_step3": relabelled(
-        PICK,
-        BUDGET,
-        {**V8_MODEL_KWARGS, "n_steps": 3},
-        "v8 with 3-step returns (relabelled goals scored at every step of the window)",
-    ),
-    # The two levers that moved PickAndPlace, together: v8's acting search and v6's 2 gradient steps per env step.
-    "pickplace_v10_utd2_acting_cem": utd2_distributed(
-        PICK, V8_MODEL_KWARGS, "v8 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
-    ),
-    # Act on the mean Q of the online critic and its copy from 5k gradient steps before (a snapshot ensemble):
-    # trained v3/v8 models acted so on their two newest checkpoints gained 0.03-0.07 on PickAndPlace
-    # (benchmarks/acting_snapshots.py, README); here it acts so from the first snapshot on.
-    "pickplace_v11_acting_snapshots": relabelled(
-        PICK,
-        BUDGET,
-        {"policy_kwargs": V11_POLICY_KWARGS},
-        "v8 acting on the mean Q of the online critic and its snapshot from 5k gradient steps before",
-    ),
-    # The same snapshot, for deterministic actions only (evaluation): what the trained models were measured with;
-    # data collection acts on the online critic as in v8.
-    "pickplace_v12_eval_snapshots": relabelled(
-        PICK,
-        BUDGET,
-        {"policy_kwargs": {**V11_POLICY_KWARGS, "explore_with_snapshots": False}},
-        "v8 evaluated on the mean Q of the online critic and its snapshot from 5k gradient steps before",
-    ),
-    # A wider target search: on trained critics the 16 x 4 x 1 search falls short of the converged TD target, most
-    # with the grip at the object (benchmarks/target_cem.py, README); 32 x 4 x 2 closes about half of that gap and
-    # scores 65 actions per next state instead of 17.
-    "pickplace_v13_target_cem": relabelled(
-        PICK,
-        BUDGET,
-        V13_MODEL_KWARGS,
-        "v8 with a wider target search (32 samples, 4 elites, 2 iterations instead of 16 / 4 / 1)",
-    ),
-    # The two levers that moved PickAndPlace, together: v5's normalised critic inputs and v8's acting search.
-    "pickplace_v14_obs_norm_acting_cem": relabelled(
-        PICK,
-        BUDGET,
-        {"policy_kwargs": {**V8_MODEL_KWARGS["policy_kwargs"], "normalize_observations": True}},
-        "v5 acting with v8's wider CEM search (256 / 10 / 3): observation/goal normalisation + the wider search",
-    ),
-    # v5 with 2 gradient steps per env step: v6 and v10 were far ahead early and ended on v3's and v8's plateau; v5
-    # lifted the plateau, so the two together. Needs both cores of a 2-core machine (collector + updater).
-    "pickplace_v15_obs_norm_utd2": utd2_distributed(
-        PICK, V5_MODEL_KWARGS, "v5 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
-    ),
-    # Push's action penalty (push_v18_action_penalty) on PickAndPlace: one recipe for both tasks if it does no harm.
-    "pickplace_v19_action_penalty": relabelled(
-        PICK,
-        BUDGET,
-        V18_MODEL_KWARGS,
-        "v5 acting on Q(s, a) - 0.2 |a|^2",
-        same_run_as="pickplace_v19_300k",
-    ),
-    # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
-    "pickplace_v19_300k": relabelled(
-        PICK,
-        2 * BUDGET,
-        V18_MODEL_KWARGS,
-        "v19 recipe run to 300k env steps",
-    ),
-    # v13's recipe on Push, against v3's (the zoo's Push entry until v5).
-    "push_v13_target_cem": relabelled(
-        PUSH,
-        BUDGET,
-        V13_MODEL_KWARGS,
-        "Push, v8 acting search + v13's wider target search (32 x 4 x 2)",
-    ),
-    # v5's observation/goal normalisation on Push (the zoo's Push entry), against v3's.
-    "push_v5_obs_norm": relabelled(PUSH, BUDGET, V5_MODEL_KWARGS, "Push, v3 recipe + observation/goal normalisation"),
-    # Push's v5 failures are early pushes that send the cube 0.2-0.8 m away (12 of 100 test episodes of seed 0 at
-    # 150k): with gamma 0.95 a step nearer success 26 steps out (the PD expert's mean episode) is worth 0.26, with
-    # 0.98 it is worth 0.59, so the argmax has more to go on far from the goal.
-    "push_v16_gamma098": relabelled(
-        PUSH,
-        BUDGET,
-        {**V5_MODEL_KWARGS, "gamma": 0.98, "target_bounds": (-1 / (1 - 0.98), 0.0)},
-        "Push, v5 with gamma 0.98 (targets clipped to [-50, 0])",
-    ),
-    # v5 with the learning rate decayed linearly from 1e-3 to 1e-4, against late-run policy churn (v4 on v3).
-    "push_v17_lr_decay": relabelled(
-        PUSH,
-        BUDGET,
-        {**V5_MODEL_KWARGS, "learning_rate": linear_decay(1e-3, 1e-4)},
-        "Push, v5 + learning rate decayed linearly from 1e-3 to 1e-4",
-    ),
-    # v5 acting on Q(s, a) - 0.2 |a|^2 from the first step: on v5's three trained Push models this penalty (chosen on
-    # held-out episodes) took 0.88 / 0.90 / 0.90 to 0.98 / 0.92 / 0.96 on the test episodes (benchmarks/acting_cem.py).
-    "push_v18_action_penalty": relabelled(
-        PUSH,
-        BUDGET,
-        V18_MODEL_KWARGS,
-        "Push, v5 acting on Q(s, a) - 0.2 |a|^2 (gentler pushes)",
-        same_run_as="push_v18_300k",
-    ),
-    # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
-    "push_v18_300k": relabelled(PUSH, 2 * BUDGET, V18_MODEL_KWARGS, "Push, v18 recipe run to 300k env steps"),
-    "push_v6_utd2_distributed": utd2_distributed(
-        PUSH, V3_MODEL_KWARGS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
-    ),
-    "push_v3_relabel_mean_heads": relabelled(PUSH, BUDGET, V3_MODEL_KWARGS, "Push with the v3 recipe"),
-    # Issue 12's headline: the v3 recipe through distributed.learn, against its synchronous runs above.
-    "pickplace_v3_distributed": relabelled(
-        PICK,
-        BUDGET,
-        V3_MODEL_KWARGS,
-        "v3 recipe through distributed.learn, 1 collector + 1 Bellman updater",
-        distributed=dict(n_collectors=1, n_bellman_updaters=1),
-    ),
-    "push_full_her": Experiment(PUSH, BUDGET, description="PD 30k + dynamic buffer + HER + EBP"),
-    "push_tqc_her": Experiment(PUSH, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="TQC + HER"),
-    # Fig. 5
-    "fig5_online": Experiment(PICK, ABLATION_BUDGET, buffer="her", offline_steps=0, description="online-only QT-Opt"),
-    "fig5_normal": Experiment(
-        PICK,
-        ABLATION_BUDGET,
-        buffer="normal",
-        description="normal buffer, offline + online",
-        same_run_as="pickplace_normal_her",
-    ),
-    # Fig. 6
-    "fig6_paper_mix": Experiment(
-        PICK, ABLATION_BUDGET, description="dynamic, paper PD mixture", same_run_as="pickplace_full_her"
-    ),
-    "fig6_pd_episode": Experiment(PICK, ABLATION_BUDGET, offline_mode="pd_episode", description="dynamic, PD per episode"),
-    "fig6_random": Experiment(PICK, ABLATION_BUDGET, offline_mode="random", description="dynamic, random bootstrap"),
-    # Fig. 7
-    "fig7_her_dynamic": Experiment(PICK, ABLATION_BUDGET, description="HER + dynamic", same_run_as="pickplace_full_her"),
-    "fig7_hgg_dynamic": Experiment(PICK, ABLATION_BUDGET, hgg=True, description="HGG + dynamic"),
-    "fig7_her_normal": Experiment(
-        PICK, ABLATION_BUDGET, buffer="normal", description="HER + normal", same_run_as="fig5_normal"
-    ),
-    "fig7_hgg_normal": Experiment(PICK, ABLATION_BUDGET, buffer="normal", hgg=True, description="HGG + normal"),
-    # The same configuration rerun after HGG moved from the buffer into HGGCallback (issue 15): must match the above.
-    "fig7_hgg_normal_callback": Experiment(
-        PICK, ABLATION_BUDGET, buffer="normal", hgg=True, description="HGG + normal, HGG as a callback"
-    ),
-    # Fig. 8
-    "fig8_30k": Experiment(PICK, ABLATION_BUDGET, description="30k offline steps", same_run_as="pickplace_full_her"),
-    "fig8_10k": Experiment(PICK, ABLATION_BUDGET, offline_steps=10_000, description="10k offline steps"),
-    # gymnasium-robotics Fetch tasks (MuJoCo, docs/guide/fetch.md): the headline settings against TQC + HER
-    "fetch_pickplace_full_her": Experiment(FETCH_PICK, BUDGET, description="Fetch: PD 30k + dynamic buffer + HER + EBP"),
-    "fetch_pickplace_full_hgg": Experiment(
-        FETCH_PICK, BUDGET, hgg=True, description="Fetch: PD 30k + dynamic buffer + HGG + EBP"
-    ),
-    "fetch_pickplace_tqc_her": Experiment(
-        FETCH_PICK, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="Fetch: TQC + HER"
-    ),
-    "fetch_push_full_her": Experiment(FETCH_PUSH, BUDGET, description="Fetch: PD 30k + dynamic buffer + HER + EBP"),
-    "fetch_push_tqc_her": Experiment(
-        FETCH_PUSH, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="Fetch: TQC + HER"
-    ),
-    "fetch_reach_her": Experiment(
-        "FetchReach-v4", 10_000, buffer="her", offline_steps=0, eval_freq=1_000, description="Fetch: online QT-Opt + HER"
-    ),
-}
+
+def grid(folder: Path | None = None) -> dict[str, Experiment]:
+    """
+    The grid, built from the hyperparameter files.
+
+    :param folder: Folder holding ``qtopt.yml`` and ``qtopt_paper.yml`` (default: the shipped files).
+    :return: Configuration name -> configuration.
+    """
+
+    def recipe(file: str, env_id: str, budget: int, description: str, **fields: Any) -> Experiment:
+        return from_recipe(file, env_id, budget, description, folder=folder, **fields)
+
+    paper = {env_id: recipe(PAPER_FILE, env_id, BUDGET, "") for env_id in (PICK, PUSH)}
+    pick_ablation = dataclasses.replace(paper[PICK], budget=ABLATION_BUDGET)
+
+    def relabelled(env_id: str, budget: int, levers: dict[str, Any], description: str, **fields: Any) -> Experiment:
+        """Issue 13's base: the paper's recipe in a normal buffer, terminal relabelled successes (relabel_dones)."""
+        base = normal_buffer(paper[env_id], "", budget=budget)
+        return with_levers(base, description, levers, dict(relabel_dones=True), **fields)
+
+    def utd2_distributed(env_id: str, levers: dict[str, Any], description: str) -> Experiment:
+        """A relabelled configuration with 2 gradient steps per env step, through distributed.learn (1 + 1)."""
+        return relabelled(
+            env_id,
+            BUDGET,
+            {**levers, "gradient_steps": 2},
+            description,
+            distributed=dict(n_collectors=1, n_bellman_updaters=1),
+        )
+
+    experiments: dict[str, Experiment] = {
+        "pickplace_full_her": dataclasses.replace(paper[PICK], description="headline: PD 30k + dynamic buffer + HER + EBP"),
+        "pickplace_full_hgg": dataclasses.replace(
+            paper[PICK], hgg=True, description="headline: PD 30k + dynamic buffer + HGG + EBP"
+        ),
+        "pickplace_full_her_conservative": with_levers(
+            paper[PICK], "headline + conservative penalty 0.1", dict(conservative_weight=0.1, conservative_samples=4)
+        ),
+        "pickplace_normal_her": normal_buffer(
+            paper[PICK], "headline with a normal buffer: offline data kept, sampled uniformly"
+        ),
+        "pickplace_tqc_her": Experiment(PICK, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="TQC + HER"),
+        # Issue 13 candidates (learning quality): each adds levers to the normal-buffer headline.
+        "pickplace_v2_relabel": relabelled(PICK, BUDGET, {}, "normal buffer + terminal relabelled successes"),
+        "pickplace_v3_relabel_mean_heads": relabelled(
+            PICK,
+            BUDGET,
+            V3_LEVERS,
+            "normal buffer + terminal relabelled successes + acting on the mean of the Q-heads",
+            same_run_as="pickplace_v3_300k",
+        ),
+        # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
+        "pickplace_v3_300k": relabelled(PICK, 2 * BUDGET, V3_LEVERS, "v3 recipe run to 300k env steps"),
+        "pickplace_v4_lr_decay": relabelled(
+            PICK,
+            BUDGET,
+            {**V3_LEVERS, "learning_rate": linear_decay(1e-3, 1e-4)},
+            "v3 + learning rate decayed linearly from 1e-3 to 1e-4 (against late-run policy churn)",
+        ),
+        "pickplace_v5_obs_norm": relabelled(
+            PICK,
+            BUDGET,
+            V5_LEVERS,
+            "v3 + running mean/std normalisation of observations and goals (clip 5, as the HER reference)",
+            same_run_as="pickplace_v5_300k",
+        ),
+        # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
+        "pickplace_v5_300k": relabelled(PICK, 2 * BUDGET, V5_LEVERS, "v5 recipe run to 300k env steps"),
+        # Twice the gradient steps per env step; through distributed.learn (1 collector + 1 updater) its wall time on
+        # 2 cores is about a synchronous v3 run's on one.
+        "pickplace_v6_utd2_distributed": utd2_distributed(
+            PICK, V3_LEVERS, "v3 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
+        ),
+        # RLPD's symmetric sampling (Ball et al., 2023): half of every batch from the offline data, all run long (the
+        # normal buffer's share falls from 100% to 20% as online data comes in). No energy prioritisation, no retirement.
+        "pickplace_v7_symmetric": with_levers(
+            paper[PICK],
+            "v3 with half of every batch from the offline data all run (RLPD's symmetric sampling)",
+            V3_LEVERS,
+            dict(dynamic=False, energy_sampling_prob=0.0, offline_sample_ratio=0.5, relabel_dones=True),
+        ),
+        # A wider acting search (4x the samples, 3 iterations): re-evaluating trained v3-style models with it raised
+        # their success by 0.02-0.09 (benchmarks/diagnostics/acting_cem.py); here it acts so from the first step on.
+        "pickplace_v8_acting_cem": relabelled(
+            PICK,
+            BUDGET,
+            V8_LEVERS,
+            "v3 acting with a wider CEM search (256 samples, 10 elites, 3 iterations instead of 64 / 6 / 2)",
+        ),
+        # HER-compatible n-step returns: 3 rewards of the episode under the sample's own goal, cut at the first
+        # success; the rest of v8 unchanged.
+        "pickplace_v9_n_step3": relabelled(
+            PICK, BUDGET, {**V8_LEVERS, "n_steps": 3}, "v8 with 3-step returns (relabelled goals scored at every step)"
+        ),
+        # The two levers that moved PickAndPlace, together: v8's acting search and v6's 2 gradient steps per env step.
+        "pickplace_v10_utd2_acting_cem": utd2_distributed(
+            PICK, V8_LEVERS, "v8 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
+        ),
+        # A wider target search: on trained critics the 16 x 4 x 1 search falls short of the converged TD target, most
+        # with the grip at the object (benchmarks/diagnostics/target_cem.py); 32 x 4 x 2 closes about half of that gap.
+        "pickplace_v13_target_cem": relabelled(
+            PICK,
+            BUDGET,
+            V13_LEVERS,
+            "v8 with a wider target search (32 samples, 4 elites, 2 iterations instead of 16 / 4 / 1)",
+        ),
+        # The two levers that moved PickAndPlace, together: v5's normalised critic inputs and v8's acting search.
+        "pickplace_v14_obs_norm_acting_cem": relabelled(
+            PICK,
+            BUDGET,
+            {"policy_kwargs": {**V8_LEVERS["policy_kwargs"], "normalize_observations": True}},
+            "v5 acting with v8's wider CEM search (256 / 10 / 3): observation/goal normalisation + the wider search",
+        ),
+        # v5 with 2 gradient steps per env step. Needs both cores of a 2-core machine (collector + updater).
+        "pickplace_v15_obs_norm_utd2": utd2_distributed(
+            PICK, V5_LEVERS, "v5 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
+        ),
+        # The zoo's PandaPickAndPlace-v3 entry (v19: v5 acting on Q(s, a) - 0.2 |a|^2, Push's recipe).
+        "pickplace_v19_action_penalty": recipe(
+            ZOO_FILE, PICK, BUDGET, "v5 acting on Q(s, a) - 0.2 |a|^2", same_run_as="pickplace_v19_300k"
+        ),
+        # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
+        "pickplace_v19_300k": recipe(ZOO_FILE, PICK, 2 * BUDGET, "v19 recipe run to 300k env steps"),
+        # v13's recipe on Push, against v3's.
+        "push_v13_target_cem": relabelled(
+            PUSH, BUDGET, V13_LEVERS, "Push, v8 acting search + v13's wider target search (32 x 4 x 2)"
+        ),
+        # v5's observation/goal normalisation on Push, against v3's.
+        "push_v5_obs_norm": relabelled(PUSH, BUDGET, V5_LEVERS, "Push, v3 recipe + observation/goal normalisation"),
+        # With gamma 0.95 a step nearer success 26 steps out (the PD expert's mean episode) is worth 0.26, with
+        # 0.98 it is worth 0.59, so the argmax has more to go on far from the goal.
+        "push_v16_gamma098": relabelled(
+            PUSH,
+            BUDGET,
+            {**V5_LEVERS, "gamma": 0.98, "target_bounds": (-1 / (1 - 0.98), 0.0)},
+            "Push, v5 with gamma 0.98 (targets clipped to [-50, 0])",
+        ),
+        # v5 with the learning rate decayed linearly from 1e-3 to 1e-4, against late-run policy churn (v4 on v3).
+        "push_v17_lr_decay": relabelled(
+            PUSH,
+            BUDGET,
+            {**V5_LEVERS, "learning_rate": linear_decay(1e-3, 1e-4)},
+            "Push, v5 + learning rate decayed linearly from 1e-3 to 1e-4",
+        ),
+        # The zoo's PandaPush-v3 entry (v18: v5 acting on Q(s, a) - 0.2 |a|^2, gentler pushes).
+        "push_v18_action_penalty": recipe(
+            ZOO_FILE, PUSH, BUDGET, "Push, v5 acting on Q(s, a) - 0.2 |a|^2 (gentler pushes)", same_run_as="push_v18_300k"
+        ),
+        # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
+        "push_v18_300k": recipe(ZOO_FILE, PUSH, 2 * BUDGET, "Push, v18 recipe run to 300k env steps"),
+        "push_v6_utd2_distributed": utd2_distributed(
+            PUSH, V3_LEVERS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
+        ),
+        "push_v3_relabel_mean_heads": relabelled(PUSH, BUDGET, V3_LEVERS, "Push with the v3 recipe"),
+        # The v3 recipe through distributed.learn, against its synchronous runs above.
+        "pickplace_v3_distributed": relabelled(
+            PICK,
+            BUDGET,
+            V3_LEVERS,
+            "v3 recipe through distributed.learn, 1 collector + 1 Bellman updater",
+            distributed=dict(n_collectors=1, n_bellman_updaters=1),
+        ),
+        "push_full_her": dataclasses.replace(paper[PUSH], description="PD 30k + dynamic buffer + HER + EBP"),
+        "push_tqc_her": Experiment(PUSH, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="TQC + HER"),
+        # Fig. 5
+        "fig5_online": dataclasses.replace(
+            normal_buffer(pick_ablation, "online-only QT-Opt"), buffer="her", offline_steps=0, pretrain_steps=0
+        ),
+        "fig5_normal": normal_buffer(pick_ablation, "normal buffer, offline + online", same_run_as="pickplace_normal_her"),
+        # Fig. 6
+        "fig6_paper_mix": dataclasses.replace(
+            pick_ablation, description="dynamic, paper PD mixture", same_run_as="pickplace_full_her"
+        ),
+        "fig6_pd_episode": dataclasses.replace(
+            pick_ablation, offline_mode="pd_episode", description="dynamic, PD per episode"
+        ),
+        "fig6_random": dataclasses.replace(pick_ablation, offline_mode="random", description="dynamic, random bootstrap"),
+        # Fig. 7
+        "fig7_her_dynamic": dataclasses.replace(pick_ablation, description="HER + dynamic", same_run_as="pickplace_full_her"),
+        "fig7_hgg_dynamic": dataclasses.replace(pick_ablation, hgg=True, description="HGG + dynamic"),
+        "fig7_her_normal": normal_buffer(pick_ablation, "HER + normal", same_run_as="fig5_normal"),
+        "fig7_hgg_normal": normal_buffer(pick_ablation, "HGG + normal", hgg=True),
+        # The same configuration rerun after HGG moved from the buffer into HGGCallback: must match the above.
+        "fig7_hgg_normal_callback": normal_buffer(pick_ablation, "HGG + normal, HGG as a callback", hgg=True),
+        # Fig. 8
+        "fig8_30k": dataclasses.replace(pick_ablation, description="30k offline steps", same_run_as="pickplace_full_her"),
+        "fig8_10k": dataclasses.replace(pick_ablation, offline_steps=10_000, description="10k offline steps"),
+        # gymnasium-robotics Fetch tasks (MuJoCo): the zoo's Fetch entries (the paper's method) against TQC + HER
+        "fetch_pickplace_full_her": recipe(ZOO_FILE, FETCH_PICK, BUDGET, "Fetch: PD 30k + dynamic buffer + HER + EBP"),
+        "fetch_pickplace_full_hgg": recipe(
+            ZOO_FILE, FETCH_PICK, BUDGET, "Fetch: PD 30k + dynamic buffer + HGG + EBP", hgg=True
+        ),
+        "fetch_pickplace_tqc_her": Experiment(
+            FETCH_PICK, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="Fetch: TQC + HER"
+        ),
+        "fetch_push_full_her": recipe(ZOO_FILE, FETCH_PUSH, BUDGET, "Fetch: PD 30k + dynamic buffer + HER + EBP"),
+        "fetch_push_tqc_her": Experiment(
+            FETCH_PUSH, BUDGET, algo="tqc", buffer="her", offline_steps=0, description="Fetch: TQC + HER"
+        ),
+        "fetch_reach_her": Experiment(
+            "FetchReach-v4", 10_000, buffer="her", offline_steps=0, eval_freq=1_000, description="Fetch: online QT-Opt + HER"
+        ),
+    }
+    _check_shared_runs(experiments)
+    return experiments
 
 
-def _check_shared_runs() -> None:
-    """Fail at import if a ``same_run_as`` pair drifts apart in anything but the budget."""
-    for name, experiment in EXPERIMENTS.items():
+def _check_shared_runs(experiments: dict[str, Experiment]) -> None:
+    """Fail if a ``same_run_as`` pair drifts apart in anything but the budget."""
+    for name, experiment in experiments.items():
         if experiment.same_run_as is None:
             continue
-        source = EXPERIMENTS[experiment.same_run_as]
+        source = experiments[experiment.same_run_as]
         ignored = {"budget", "description", "same_run_as"}
         differing = [key for key in vars(experiment) if key not in ignored and vars(experiment)[key] != vars(source)[key]]
         if differing or source.budget < experiment.budget:
             raise ValueError(f"{name} cannot share the runs of {experiment.same_run_as}: differs in {differing or 'budget'}")
 
 
-_check_shared_runs()
+# Configurations that left the grid with the levers QTOptPolicy dropped (their result folders stay as records):
+# pickplace_v1_relabel_ln (LayerNorm critics), pickplace_v11_acting_snapshots and pickplace_v12_eval_snapshots
+# (acting on snapshots of the online critic).
+EXPERIMENTS: dict[str, Experiment] = grid()
 
 # Tiny runs for the runner's crash-safety tests (tests/test_run_crash_safety.py): run.py accepts them, but
 # they stay out of the grid, ``--list`` and the report.
 _TINY_KWARGS: dict[str, Any] = dict(batch_size=32, learning_starts=100, policy_kwargs=dict(net_arch=[16, 16]))
 TEST_EXPERIMENTS: dict[str, Experiment] = {
-    "test_tiny_reach": Experiment(
-        "PandaReach-v3", 500, buffer="her", offline_steps=0, eval_freq=100, model_kwargs=_TINY_KWARGS, description="tests"
-    ),
+    "test_tiny_reach": Experiment("PandaReach-v3", 500, eval_freq=100, model_kwargs=_TINY_KWARGS, description="tests"),
     "test_tiny_reach_tqc": Experiment(
         "PandaReach-v3",
         500,
         algo="tqc",
-        buffer="her",
-        offline_steps=0,
         eval_freq=100,
         model_kwargs={**_TINY_KWARGS, "policy_kwargs": dict(net_arch=[16, 16], n_critics=2)},
         description="tests",
@@ -441,7 +500,6 @@ TEST_EXPERIMENTS: dict[str, Experiment] = {
         "PandaReach-v3",
         500,
         buffer="normal",
-        offline_steps=0,
         eval_freq=100,
         model_kwargs=_TINY_KWARGS,
         description="tests",
@@ -481,6 +539,9 @@ def _seeded_hgg_env(env: gym.Env) -> gym.Env:
     return HGGGoalWrapper(SeededResetWrapper(env))
 
 
+BUFFER_CLASSES: dict[str, type] = {name: buffer_class for buffer_class, name in BUFFER_NAMES.items()}
+
+
 def build(experiment: Experiment, seed: int) -> tuple[BaseAlgorithm, list[BaseCallback]]:
     """
     Build the model and its pre-learning callbacks for one run.
@@ -494,33 +555,29 @@ def build(experiment: Experiment, seed: int) -> tuple[BaseAlgorithm, list[BaseCa
     ensure_env_registered(experiment.env_id)  # panda-gym or gymnasium-robotics, imported where needed
     wrapper = _seeded_hgg_env if experiment.hgg else SeededResetWrapper
     env = make_vec_env(experiment.env_id, n_envs=1, seed=seed, wrapper_class=wrapper)
-    buffer_size = experiment.budget + 1_000
-    if experiment.buffer == "her":
-        buffer_class: type = HerReplayBuffer
-        buffer_kwargs: dict[str, Any] = {}
-    elif experiment.buffer == "normal":
-        buffer_class, buffer_kwargs = HerHggReplayBuffer, {}
+    if experiment.recipe is not None:  # the recipe's arguments, all of them
+        model_kwargs, buffer_kwargs = dict(experiment.model_kwargs), dict(experiment.buffer_kwargs)
     else:
-        buffer_class, buffer_kwargs = EnergyDynamicBuffer, dict(DYNAMIC_KWARGS)
-    buffer_kwargs = {"n_sampled_goal": 4, "goal_selection_strategy": "future", **buffer_kwargs, **experiment.buffer_kwargs}
+        base = QTOPT_KWARGS if experiment.algo == "qtopt" else TQC_KWARGS
+        model_kwargs, buffer_kwargs = {**base, **experiment.model_kwargs}, {**HER_KWARGS, **experiment.buffer_kwargs}
 
-    algo_class: Callable[..., BaseAlgorithm]
-    algo_class, kwargs = (QTOpt, QTOPT_KWARGS) if experiment.algo == "qtopt" else (TQC, TQC_KWARGS)
+    algo_class: Callable[..., BaseAlgorithm] = QTOpt if experiment.algo == "qtopt" else TQC
     model = algo_class(
         "MultiInputPolicy",
         env,
-        buffer_size=buffer_size,
-        replay_buffer_class=buffer_class,
+        # Never full within the budget, so that the capacity does not matter.
+        buffer_size=experiment.budget + 1_000,
+        replay_buffer_class=BUFFER_CLASSES[experiment.buffer],
         replay_buffer_kwargs=buffer_kwargs,
         seed=seed,
-        **{**kwargs, **experiment.model_kwargs},
+        **model_kwargs,
     )
     callbacks: list[BaseCallback] = []
     if experiment.offline_steps > 0:
         callbacks.append(PDExpertCallback(n_offline_steps=experiment.offline_steps, mode=experiment.offline_mode, seed=seed))
     # After the PD data (its episodes join the pool), before pre-training: the first goals are chosen as before.
     if experiment.hgg:
-        callbacks.append(HGGCallback())
-    if experiment.offline_steps > 0 and experiment.algo == "qtopt":
-        callbacks.append(OfflinePretrainCallback(PRETRAIN_GRADIENT_STEPS))
+        callbacks.append(HGGCallback(**experiment.hgg_kwargs))
+    if experiment.offline_steps > 0 and experiment.pretrain_steps > 0 and experiment.algo == "qtopt":
+        callbacks.append(OfflinePretrainCallback(experiment.pretrain_steps))
     return model, callbacks

@@ -95,8 +95,8 @@ PandaSlide-v3: &her-defaults
 # Issue 13's v18 recipe, also PandaPickAndPlace-v3's below (v19): v5 (PD data in a normal buffer, relabel_dones, the critics'
 # inputs normalised by their running mean/std, acting on the mean of the Q-heads, offline pre-training, bounded fast
 # targets) with the acting CEM maximising Q(s, a) - 0.2 |a|^2 (action_penalty=0.2: of near-equal actions the gentler
-# one, against shoves that send the cube off the table). Same settings as benchmarks/configs.py
-# "push_v18_action_penalty" (tests/test_zoo.py checks that they agree); n_timesteps counts online steps only.
+# one, against shoves that send the cube off the table). benchmarks/configs.py builds "push_v18_action_penalty" from
+# this entry (its budget and capacity are the benchmark's: 150k env steps); n_timesteps counts online steps only.
 # success: 0.96 / 0.96 / 0.98 / 0.96 at 150k env steps (seeds 0 / 1 / 2 / 3, 50 test episodes; mean 0.965), mean of
 #   the last three evaluations 0.96 / 0.953 / 0.96 / 0.96, first evaluation >= 0.8 at 50k / 40k / 55k / 45k env steps,
 #   2544 / 2333 / 2276 / 2949 s per run on one core of a 2-core AMD EPYC beside another run (2026-12-20; seed 3 is
@@ -130,8 +130,8 @@ PandaPush-v3: &panda-object-recipe
     - sb3_qtopt.OfflinePretrainCallback:
         gradient_steps: 5000
 
-# Issue 13's v19: the PandaPush-v3 recipe above (v5 + action_penalty=0.2) on PickAndPlace. Same settings as
-# benchmarks/configs.py "pickplace_v19_action_penalty" (tests/test_zoo.py checks that they agree); n_timesteps counts
+# Issue 13's v19: the PandaPush-v3 recipe above (v5 + action_penalty=0.2) on PickAndPlace. benchmarks/configs.py
+# builds "pickplace_v19_action_penalty" from this entry (150k env steps, the benchmark's budget); n_timesteps counts
 # online steps only (30k offline + 120k online).
 # success: 1.00 / 0.96 / 0.98 / 1.00 at 150k env steps (seeds 0 / 1 / 2 / 3, 50 test episodes; mean 0.985), mean of
 #   the last three evaluations 0.973 / 0.967 / 0.94 / 0.98 (mean 0.965), first evaluation >= 0.8 at 60k / 45k / 50k /

@@ -5,8 +5,8 @@
 # PD-expert offline data (30k steps, the paper's mixture: 56% PD / 20% random / 24% PD with random steps, drops
 # and open fingers), the dynamic offline/online buffer with energy-based prioritisation (EBP) and HER, plus two
 # additions of ours: offline pre-training (5k gradient steps) and bounded fast targets (tau 0.05, a lagged copy
-# every 200 steps, targets clipped to [-1/(1-gamma), 0]). The same settings as benchmarks/configs.py
-# "pickplace_full_her" / "push_full_her" (tests/test_zoo.py checks that they agree). n_timesteps counts online
+# every 200 steps, targets clipped to [-1/(1-gamma), 0]). benchmarks/configs.py builds
+# "pickplace_full_her" / "push_full_her" (and the Fig. 5-8 ablations) from these entries. n_timesteps counts online
 # steps only: 30k offline + 120k online = the 150k env steps of the benchmark.
 # hyperparams/qtopt.yml (the default file) holds our best measured recipe instead.
 

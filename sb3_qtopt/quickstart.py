@@ -1,49 +1,74 @@
 """Quick start without rl-zoo3: the README's main job (QTOpt on PandaReach-v3) in plain Python.
 
-Same hyperparameters as the ``PandaReach-v3`` entry of ``hyperparams/qtopt.yml``, same budget and evaluation
-schedule as ``python -m rl_zoo3.train --algo qtopt --env PandaReach-v3 -n 3000 --eval-freq 1000
---eval-episodes 20``: a progress bar while training, the success rate of 20 deterministic test episodes every
-1000 steps, and the final one at the end. Run with::
+The hyperparameters are read from the ``PandaReach-v3`` entry of ``hyperparams/qtopt.yml`` (the copy installed
+with the package), the budget and evaluation schedule are those of ``python -m rl_zoo3.train --algo qtopt --env
+PandaReach-v3 -n 3000 --eval-freq 1000 --eval-episodes 20``: a progress bar while training, the success rate of
+20 deterministic test episodes every 1000 steps, and the final one at the end. Run with::
 
     OMP_NUM_THREADS=1 python -m sb3_qtopt.quickstart [--steps N] [--eval-freq N] [--eval-episodes N] [--seed S]
+        [--conf FILE]
 
 The test episodes follow the benchmarks' protocol (:func:`sb3_qtopt.common.evaluation.evaluate_success`: fresh
 envs, seeded resets, the real goals), so the numbers can differ a little from rl-zoo3's ``EvalCallback``.
 """
 
 import argparse
+import functools
+import os
 import time
-from typing import Any
+from collections.abc import Callable
 
+import gymnasium as gym
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_qtopt import HerHggReplayBuffer, QTOpt, SeededResetWrapper
+from sb3_qtopt import QTOpt
 from sb3_qtopt.common.envs import ensure_panda_gym_registered
 from sb3_qtopt.common.evaluation import evaluate_success
 
-#: The ``PandaReach-v3`` entry of ``hyperparams/qtopt.yml`` (``tests/test_output.py`` checks that they agree).
-REACH_HYPERPARAMS: dict[str, Any] = dict(
-    buffer_size=100_000,
-    batch_size=256,
-    learning_rate=1e-3,
-    learning_starts=200,
-    gamma=0.95,
-    tau=0.05,
-    exploration_epsilon=0.1,
-    lagged_target_interval=500,
-    n_critics=2,
-    cem_samples=64,
-    cem_elites=6,
-    cem_iterations=2,
-    target_cem_samples=16,
-    target_cem_elites=4,
-    target_cem_iterations=1,
-    replay_buffer_class=HerHggReplayBuffer,
-    replay_buffer_kwargs=dict(goal_selection_strategy="future", n_sampled_goal=4),
-    policy_kwargs=dict(net_arch=[64, 64]),
-)
+#: The entry of the hyperparameter file the quick start trains with.
+RECIPE_ENV_ID = "PandaReach-v3"
+
+
+def _wrapper_chain(specs: list[tuple[str, dict]]) -> Callable[[gym.Env], gym.Env] | None:
+    """The entry's ``env_wrapper`` list as one callable for ``make_vec_env``, innermost first (as rl-zoo3 applies it)."""
+    from zoo_plugin.recipes import import_name
+
+    wrappers = [functools.partial(import_name(name), **kwargs) for name, kwargs in specs]
+    if not wrappers:
+        return None
+
+    def wrap(env: gym.Env) -> gym.Env:
+        for wrapper in wrappers:
+            env = wrapper(env)
+        return env
+
+    return wrap
+
+
+def make_model(
+    env_id: str = RECIPE_ENV_ID, seed: int = 0, conf: str | os.PathLike = "qtopt.yml", net_arch: list[int] | None = None
+) -> QTOpt:
+    """
+    QTOpt with the settings of the ``PandaReach-v3`` entry, on a new env (Monitor and the entry's wrappers, as the zoo).
+
+    :param env_id: Panda task to train on.
+    :param seed: Seed of the model and the env.
+    :param conf: Hyperparameter file: a shipped one's name or a path (the zoo's ``-conf``).
+    :param net_arch: Hidden layers instead of the entry's.
+    :return: The model.
+    """
+    # Read where the zoo reads it, so that the quick start trains the yml's recipe and nothing else.
+    from zoo_plugin.recipes import constructor_kwargs, named_specs, read_entry
+
+    entry = read_entry(RECIPE_ENV_ID, conf)
+    kwargs = constructor_kwargs(entry)
+    if net_arch is not None:
+        kwargs["policy_kwargs"] = {**(kwargs.get("policy_kwargs") or {}), "net_arch": net_arch}
+    ensure_panda_gym_registered(env_id)
+    env = make_vec_env(env_id, n_envs=1, seed=seed, wrapper_class=_wrapper_chain(named_specs(entry.get("env_wrapper"))))
+    return QTOpt(entry["policy"], env, seed=seed, verbose=0, **kwargs)
 
 
 class SuccessRateCallback(BaseCallback):
@@ -91,17 +116,13 @@ def main(argv: list[str] | None = None) -> float:
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--net-arch", type=int, nargs="+", default=None, help="hidden layers (default: 64 64)")
+    parser.add_argument("--net-arch", type=int, nargs="+", default=None, help="hidden layers (default: the entry's)")
+    parser.add_argument("--conf", default="qtopt.yml", help="hyperparameter file to read PandaReach-v3's entry from")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
 
-    ensure_panda_gym_registered(args.env)
-    # As the zoo does: Monitor, and SeededResetWrapper so that a seeded run repeats (hyperparams/qtopt.yml)
-    env = make_vec_env(args.env, n_envs=1, seed=args.seed, wrapper_class=SeededResetWrapper)
-    hyperparams = dict(REACH_HYPERPARAMS)
-    if args.net_arch is not None:
-        hyperparams["policy_kwargs"] = dict(net_arch=args.net_arch)
-    model = QTOpt("MultiInputPolicy", env, seed=args.seed, verbose=0, **hyperparams)
+    model = make_model(args.env, args.seed, args.conf, args.net_arch)
+    env = model.get_env()
     # Test episodes seeded apart from the training ones, with the protocol of the benchmarks
     evaluation = SuccessRateCallback(args.env, args.eval_freq, args.eval_episodes, seed=args.seed + 10_000)
     start = time.perf_counter()

@@ -20,7 +20,7 @@ from stable_baselines3.common.callbacks import ProgressBarCallback
 import sb3_qtopt.common.callbacks as callbacks_module
 from sb3_qtopt import HerHggReplayBuffer, OfflinePretrainCallback, PDExpertCallback, QTOpt, SeededResetWrapper
 from sb3_qtopt.common.callbacks import learn_shows_progress
-from sb3_qtopt.quickstart import REACH_HYPERPARAMS
+from sb3_qtopt.quickstart import make_model
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_NET = "policy_kwargs:dict(net_arch=[16, 16])"
@@ -31,9 +31,9 @@ MAX_TABLES = 2
 
 
 def readme_main_command() -> list[str]:
-    """Arguments of the README's main job (``python -m rl_zoo3.train ...`` in "Fresh machine: two commands")."""
+    """Arguments of the README's main job (``python -m rl_zoo3.train ...`` in "Two commands")."""
     text = (ROOT / "README.md").read_text()
-    section = text.split("## Fresh machine: two commands", 1)[1].split("\n## ", 1)[0]
+    section = text.split("## Two commands", 1)[1].split("\n## ", 1)[0]
     line = next(line for line in section.splitlines() if "python -m rl_zoo3.train" in line)
     return shlex.split(line.split("python -m rl_zoo3.train", 1)[1])
 
@@ -96,18 +96,24 @@ def test_main_job_shows_progress_and_success_rates(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------- quick start
-def test_quickstart_has_the_zoo_settings():
+def test_quickstart_reads_the_zoo_entry(tmp_path):
+    """The quick start trains the yml's PandaReach-v3 recipe: an edit of a copy shows in its model."""
+    model = make_model(seed=0)
+    assert model.lagged_target_interval == 500 and model.gamma == 0.95 and model.policy.net_arch == [64, 64]
+    assert isinstance(model.replay_buffer, HerHggReplayBuffer) and model.replay_buffer.n_sampled_goal == 4
+    assert isinstance(model.get_env().envs[0], SeededResetWrapper)  # the entry's env_wrapper, as the zoo applies it
+    model.get_env().close()
     with open(ROOT / "hyperparams" / "qtopt.yml") as file:
-        entry = dict(yaml.safe_load(file)["PandaReach-v3"])
-    assert entry.pop("policy") == "MultiInputPolicy"
-    assert entry.pop("env_wrapper") == "sb3_qtopt.SeededResetWrapper"
-    entry.pop("n_timesteps")
-    assert entry.pop("replay_buffer_class") == "HerHggReplayBuffer"
-    expected = dict(REACH_HYPERPARAMS)
-    assert expected.pop("replay_buffer_class") is HerHggReplayBuffer
-    for key in ("replay_buffer_kwargs", "policy_kwargs"):
-        entry[key] = eval(entry[key], {"dict": dict})  # the strings rl-zoo3 evaluates
-    assert entry == expected
+        entries = yaml.safe_load(file)
+    reach = entries["PandaReach-v3"]
+    reach.update(gamma=0.9, lagged_target_interval=123, policy_kwargs="dict(net_arch=[8])", env_wrapper=None)
+    reach["replay_buffer_kwargs"] = reach["replay_buffer_kwargs"].replace("n_sampled_goal=4", "n_sampled_goal=2")
+    (tmp_path / "edited.yml").write_text(yaml.safe_dump(entries))
+    model = make_model(seed=0, conf=tmp_path / "edited.yml")
+    assert model.lagged_target_interval == 123 and model.gamma == 0.9 and model.policy.net_arch == [8]
+    assert model.replay_buffer.n_sampled_goal == 2
+    assert not isinstance(model.get_env().envs[0], SeededResetWrapper)
+    model.get_env().close()
     # and the README's budget and evaluation schedule are the quick start's defaults
     args = readme_main_command()
     from sb3_qtopt import quickstart
@@ -116,7 +122,6 @@ def test_quickstart_has_the_zoo_settings():
     for option, name in (("-n", "--steps"), ("--eval-freq", "--eval-freq"), ("--eval-episodes", "--eval-episodes")):
         value = args[args.index(option) + 1]
         assert re.search(rf'"{name}", type=int, default={value}\b', source), (option, value)
-    assert SeededResetWrapper.__name__ in source
 
 
 @pytest.mark.slow

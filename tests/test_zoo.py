@@ -29,8 +29,6 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 import zoo_plugin
 from sb3_qtopt import HGGCallback, HGGGoalWrapper, OfflinePretrainCallback, PDExpertCallback, QTOpt
 from sb3_qtopt.buffers import EnergyDynamicBuffer, HerHggReplayBuffer
-from sb3_qtopt.qtopt.policies import QTOptPolicy
-from sb3_qtopt.qtopt.qtopt import POLICY_ALIASES
 from zoo_plugin.registration import HerBufferName, eval_namespace, merge_kwargs_value
 from zoo_plugin.sampler import (
     HGG_PARAMS,
@@ -679,55 +677,72 @@ def test_yml_entry_builds(file, env_id):
         assert issubclass(buffer_class, HerHggReplayBuffer)
 
 
-@pytest.mark.parametrize(
-    ("file", "env_id", "config"),
-    [
-        ("qtopt.yml", "PandaPickAndPlace-v3", "pickplace_v19_action_penalty"),
-        ("qtopt.yml", "PandaPush-v3", "push_v18_action_penalty"),
-        ("qtopt_paper.yml", "PandaPickAndPlace-v3", "pickplace_full_her"),
-        ("qtopt_paper.yml", "PandaPush-v3", "push_full_her"),
-    ],
-)
-def test_yml_entry_is_the_measured_benchmark_configuration(file, env_id, config):
-    """The yml comments quote the benchmark's figures: the entry must train what the benchmark trained."""
+def _benchmark_configs():
     sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
     try:
         import configs
     finally:
         sys.path.pop(0)
-    experiment = configs.EXPERIMENTS[config]
-    hyperparams = yml_entries(file)[env_id]
-    namespace = eval_namespace()
-    assert experiment.env_id == env_id and experiment.algo == "qtopt"
-    assert hyperparams["n_timesteps"] == experiment.budget - experiment.offline_steps
-    assert hyperparams["buffer_size"] >= experiment.budget  # never full: the capacity does not matter
+    return configs
 
-    model_kwargs = {**configs.QTOPT_KWARGS, **experiment.model_kwargs}
-    policy_kwargs = dict(model_kwargs.pop("policy_kwargs"))
-    # QTOpt's CEM and ensemble arguments are aliases of the policy's: the yml gives them at the top level (where
-    # the anchor it merges sets them), the benchmark may give them in policy_kwargs.
-    model_kwargs.update({key: policy_kwargs.pop(key) for key in POLICY_ALIASES if key in policy_kwargs})
-    assert eval(hyperparams["policy_kwargs"], namespace) == policy_kwargs
-    for key, value in model_kwargs.items():
-        expected = list(value) if isinstance(value, tuple) else value
-        assert hyperparams[key] == pytest.approx(expected), key
-    # The CEM and ensemble settings the benchmark leaves at QTOpt's defaults are the defaults in the yml too
-    defaults = inspect.signature(QTOptPolicy.__init__).parameters
-    for key in POLICY_ALIASES:
-        if key not in model_kwargs:
-            assert hyperparams[key] == defaults[key].default, key
 
-    buffer_class = eval(hyperparams["replay_buffer_class"], namespace)
-    assert buffer_class is {"normal": HerHggReplayBuffer, "dynamic": EnergyDynamicBuffer}[experiment.buffer]
-    expected_buffer = {"n_sampled_goal": 4, "goal_selection_strategy": "future", **experiment.buffer_kwargs}
-    if experiment.buffer == "dynamic":
-        expected_buffer.update(configs.DYNAMIC_KWARGS)
-    assert eval(hyperparams["replay_buffer_kwargs"], namespace) == expected_buffer
-    assert hyperparams["callback"] == [
-        {"sb3_qtopt.PDExpertCallback": {"n_offline_steps": experiment.offline_steps}},
-        {"sb3_qtopt.OfflinePretrainCallback": {"gradient_steps": configs.PRETRAIN_GRADIENT_STEPS}},
+def test_benchmark_configurations_are_built_from_the_yml(tmp_path):
+    """The measured configurations read the yml: an edit of a copy shows in the models the benchmark builds."""
+    configs = _benchmark_configs()
+    for name in ("qtopt.yml", "qtopt_paper.yml"):
+        shutil.copy(zoo_plugin.hyperparams_file(name), tmp_path / name)
+    zoo, paper = yml_entries(), yml_entries("qtopt_paper.yml")
+    pick = zoo["PandaPickAndPlace-v3"]
+    pick["lagged_target_interval"] = 300
+    pick["policy_kwargs"] = pick["policy_kwargs"].replace("action_penalty=0.2", "action_penalty=0.3")
+    pick["callback"] = [
+        {"sb3_qtopt.PDExpertCallback": {"n_offline_steps": 20000}},
+        {"sb3_qtopt.OfflinePretrainCallback": {"gradient_steps": 400}},
     ]
-    assert experiment.offline_mode == "paper" and not experiment.hgg
+    paper["PandaPush-v3"]["learning_rate"] = 5e-4
+    paper["PandaPush-v3"]["replay_buffer_kwargs"] = paper["PandaPush-v3"]["replay_buffer_kwargs"].replace(
+        "energy_sampling_prob=0.25", "energy_sampling_prob=0.5"
+    )
+    (tmp_path / "qtopt.yml").write_text(yaml.safe_dump(zoo))
+    (tmp_path / "qtopt_paper.yml").write_text(yaml.safe_dump(paper))
+    edited = configs.grid(tmp_path)
+
+    def built(experiments, name):
+        model, callbacks = configs.build(experiments[name], seed=0)
+        model.get_env().close()
+        return model, {type(callback).__name__: callback for callback in callbacks}
+
+    for name in ("pickplace_v19_action_penalty", "pickplace_v19_300k"):  # the zoo's entry and its longer run
+        for experiments, interval, penalty, offline, pretrain in (
+            (configs.EXPERIMENTS, 200, 0.2, 30000, 5000),
+            (edited, 300, 0.3, 20000, 400),
+        ):
+            model, callbacks = built(experiments, name)
+            assert model.lagged_target_interval == interval and model.policy.action_penalty == penalty, name
+            assert experiments[name].offline_steps == offline  # the runner's online budget follows
+            assert callbacks["PDExpertCallback"].n_offline_steps == offline
+            assert callbacks["OfflinePretrainCallback"].gradient_steps == pretrain
+    # The paper's entry, and the levers built on it (Push v5), follow; PickAndPlace's paper entry is not edited.
+    for name, learning_rate, energy in (("push_full_her", 5e-4, 0.5), ("push_v5_obs_norm", 5e-4, None)):
+        model, _ = built(edited, name)
+        assert model.learning_rate == learning_rate
+        if energy is not None:
+            assert model.replay_buffer.energy_sampling_prob == energy
+    assert edited["pickplace_full_her"] == configs.EXPERIMENTS["pickplace_full_her"]
+
+
+def test_benchmark_refuses_entries_it_cannot_follow(tmp_path):
+    configs = _benchmark_configs()
+    entries = yml_entries()
+    entries["PandaPush-v3"]["callback"] = list(reversed(entries["PandaPush-v3"]["callback"]))
+    entries["PandaPush-v3"]["n_envs"] = 4
+    (tmp_path / "qtopt.yml").write_text(yaml.safe_dump(entries))
+    with pytest.raises(ValueError, match="one plain env"):
+        configs.from_recipe(tmp_path / "qtopt.yml", "PandaPush-v3", 150_000, "")
+    del entries["PandaPush-v3"]["n_envs"]
+    (tmp_path / "qtopt.yml").write_text(yaml.safe_dump(entries))
+    with pytest.raises(ValueError, match="in this order"):
+        configs.from_recipe(tmp_path / "qtopt.yml", "PandaPush-v3", 150_000, "")
 
 
 def test_yml_callbacks_per_entry():
