@@ -3,9 +3,11 @@
 Every ``eval_freq`` online steps the deterministic policy plays ``--eval-episodes`` test episodes (no
 updates, real goal distribution) and a row ``env_steps, online_steps, wall_s, success_rate,
 offline_fraction`` is recorded in ``benchmarks/results/<config>/<seed>.csv`` (``env_steps`` includes the
-offline steps). A checkpoint (model + replay buffer + state with the rows so far) is written at each
-evaluation into ``<checkpoints>/<config>/<seed>/step-<online steps>/``, so an interrupted run continues
-where it stopped; finished runs (a ``<seed>.done`` file) are skipped.
+offline steps). A checkpoint (model + replay buffer + state with the rows so far) follows each evaluation
+in ``<checkpoints>/<config>/<seed>/step-<online steps>/``, so an interrupted run continues where it stopped;
+finished runs (a ``<seed>.done`` file) are skipped. It is written once that step's transition is stored, its
+gradient steps are done and the episode has ended (``num_timesteps`` in its ``state.json``), so that a run
+resumed from it is bit-identical to the uninterrupted one on the same machine (QT-Opt; tests/test_chaos_resume.py).
 
 Crash safety: every file is written atomically (temporary file, fsync, rename), ``state.json`` last, so a
 checkpoint without it is incomplete. The last two checkpoints are kept: a damaged newest one is removed
@@ -234,7 +236,11 @@ def restore(model: Any, run_folder: Path) -> tuple[Any, dict[str, Any]] | None:
             shutil.rmtree(folder)
             damaged = True
             continue
-        print(f"resuming from checkpoint {folder} (online step {state['online_steps']})", flush=True)
+        print(
+            f"resuming from checkpoint {folder} (online step {state['online_steps']}); the model is at step "
+            f"{restored.num_timesteps}",
+            flush=True,
+        )
         return restored, state
     if damaged:
         warnings.warn(f"no intact checkpoint left in {run_folder}: the run starts over")
@@ -360,6 +366,7 @@ def run_one(config: str, seed: int, eval_episodes: int) -> None:
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
     from sb3_qtopt import HGGCallback
+    from sb3_qtopt.common.callbacks import SettledCheckpointMixin
     from sb3_qtopt.common.evaluation import success_rate
 
     th.set_num_threads(1)
@@ -385,36 +392,51 @@ def run_one(config: str, seed: int, eval_episodes: int) -> None:
 
     start = time.perf_counter() - state["wall_s"]
 
-    def record(online_steps: int) -> None:
+    def evaluate(online_steps: int) -> None:
         success = success_rate(model, experiment.env_id, eval_episodes, first_test_seed)
         fraction = getattr(model.replay_buffer, "offline_fraction", None)
-        row = {
-            "env_steps": online_steps + state["offline_steps"],
-            "online_steps": online_steps,
-            "wall_s": round(time.perf_counter() - start, 1),
-            "success_rate": success,
-            "offline_fraction": "" if fraction is None else round(float(fraction), 4),
-        }
-        rows.append(row)
-        state.update(online_steps=online_steps, wall_s=time.perf_counter() - start)
+        rows.append(
+            {
+                "env_steps": online_steps + state["offline_steps"],
+                "online_steps": online_steps,
+                "wall_s": round(time.perf_counter() - start, 1),
+                "success_rate": success,
+                "offline_fraction": "" if fraction is None else round(float(fraction), 4),
+            }
+        )
+
+    def commit() -> None:
+        # The folder is named after the evaluation; num_timesteps says where the model is (at the episode's end).
+        state.update(
+            online_steps=rows[-1]["online_steps"], num_timesteps=model.num_timesteps, wall_s=time.perf_counter() - start
+        )
         write_checkpoint(model, run_folder, state)
         # Only after the checkpoint is committed: the CSV never holds a row that a resume would repeat.
         write_csv(csv_path, rows)
         prune_checkpoints(run_folder)
-        print(f"[{config} seed {seed}] {row}", flush=True)
+        print(f"[{config} seed {seed}] {rows[-1]} (checkpoint at step {model.num_timesteps})", flush=True)
 
-    class PaperEvaluation(BaseCallback):
+    class PaperEvaluation(SettledCheckpointMixin, BaseCallback):
+        # Evaluates at every eval_freq steps; the checkpoint with that row follows once the step's transition and
+        # gradient steps are done and the episode has ended (see SettledCheckpointMixin), so a resume is exact.
+        save_at_once = experiment.distributed is not None
+
         def _on_training_start(self) -> None:
             if restored is None:
-                record(0)
+                evaluate(0)
+                commit()
 
-        def _on_step(self) -> bool:
-            if self.num_timesteps % experiment.eval_freq == 0:
-                record(self.num_timesteps)
+        def _checkpoint_due(self) -> bool:
+            if self.num_timesteps % experiment.eval_freq != 0:
+                return False
+            evaluate(self.num_timesteps)
             return True
 
+        def _save_checkpoint(self) -> None:
+            commit()
+
     online_budget = experiment.budget - experiment.offline_steps
-    remaining = online_budget - state["online_steps"]
+    remaining = online_budget - model.num_timesteps
     if remaining > 0:
         callback = CallbackList([*callbacks, PaperEvaluation()])
         if experiment.distributed is None:

@@ -23,6 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import CheckpointCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_qtopt.common.callbacks import SettledCheckpointMixin
 from sb3_qtopt.common.files import CorruptFileError, check_zip_file
 
 # Number of checkpoint replay buffers kept per run (the newest ones); 0 keeps them all.
@@ -118,13 +119,15 @@ def _fallback_hint(model_path: Path) -> str:
     )
 
 
-class QTOptCheckpointCallback(CheckpointCallback):
+class QTOptCheckpointCallback(SettledCheckpointMixin, CheckpointCallback):
     """
     ``--save-freq`` checkpoint that always holds the replay buffer, so that ``-i rl_model_<N>_steps.zip`` resumes
     with the data the model was trained on.
 
-    The checkpoint is written once the step's transition is in the buffer, so that the buffer of
-    ``rl_model_<N>_steps`` holds exactly the ``N`` transitions (plus offline data) the model has seen.
+    A checkpoint due at a step is written once that step's transition is in the buffer, its gradient steps are done
+    and (with one env) the episode has ended (see :class:`~sb3_qtopt.common.callbacks.SettledCheckpointMixin`):
+    ``rl_model_<N>_steps`` is named after the model's ``num_timesteps`` then, its buffer holds exactly the ``N``
+    transitions (plus offline data) the model has seen, and resuming from it continues the same run.
     The buffer is written before the model (both atomically, by ``QTOpt.save*``): a checkpoint model on disk
     therefore always has its complete buffer next to it, even after a kill. Only the newest ``keep_buffers``
     checkpoint buffers of the run are kept (every checkpoint model is), since each one is a full copy of the
@@ -148,20 +151,19 @@ class QTOptCheckpointCallback(CheckpointCallback):
         super().__init__(save_freq, save_path, name_prefix=name_prefix, save_replay_buffer=True, verbose=verbose)
         self.keep_buffers = keep_buffers
         self.saved_buffers: list[str] = []
-        self._due = False
 
-    def _on_step(self) -> bool:
-        # SB3 calls ``on_step`` after ``env.step`` but before the transition goes into the buffer: saving
-        # here would leave the N-th transition out. ``on_rollout_end`` follows the store (with the same
-        # ``num_timesteps``), and comes after the last step of ``learn()`` too.
-        if self.n_calls % self.save_freq == 0:
-            self._due = True
+    def _on_training_start(self) -> None:
+        # Due at every multiple of save_freq steps of the run, not of this process: a resumed run (whose
+        # checkpoint may have waited for an episode end) keeps the schedule of the uninterrupted one.
+        self._steps_between = self.save_freq * self.training_env.num_envs
+        self._next_due = (self.model.num_timesteps // self._steps_between + 1) * self._steps_between
+
+    def _checkpoint_due(self) -> bool:
+        if self.model.num_timesteps < self._next_due:
+            return False
+        while self._next_due <= self.model.num_timesteps:
+            self._next_due += self._steps_between
         return True
-
-    def _on_rollout_end(self) -> None:
-        if self._due:
-            self._due = False
-            self._save_checkpoint()
 
     def _save_checkpoint(self) -> None:
         self.num_timesteps = self.model.num_timesteps

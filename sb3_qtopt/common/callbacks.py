@@ -32,6 +32,66 @@ def learn_shows_progress(callback: BaseCallback) -> bool:
     return bool(learn_locals.get("progress_bar")) or _has_progress_bar_callback(learn_locals.get("callback"))
 
 
+class SettledCheckpointMixin:
+    """
+    Timing of a checkpoint callback (put it before the callback class in the bases): a checkpoint that
+    :meth:`_checkpoint_due` requests at step ``N`` is written by :meth:`_save_checkpoint` once the model, the replay
+    buffer, the counters and the env agree, so that loading it and calling ``learn(reset_num_timesteps=False)``
+    continues the same run.
+
+    SB3 calls ``on_step`` after ``env.step`` but before the step's transition is stored and before its gradient
+    steps. The checkpoint is therefore written at the next ``on_rollout_start`` (after ``train()``), and with one env
+    only once an episode has ended there: an env's physics state in mid-episode cannot be saved, but the
+    :class:`~sb3_qtopt.common.wrappers.ResumableWrapper` state re-creates the episode that follows a finished one.
+    With several envs, whose episodes rarely end together, it waits for ``train()`` only. A checkpoint still due when
+    ``learn()`` ends is written at ``on_training_end``.
+
+    :cvar save_at_once: Write in ``on_step`` itself, for learners that call it only after the whole episode is
+        stored and trained on (``sb3_qtopt.distributed``).
+    """
+
+    save_at_once: bool = False
+    _checkpoint_requested: bool = False
+    _episode_ended: bool = True
+    _rollout_stored: bool = False
+
+    def _checkpoint_due(self) -> bool:
+        """
+        :return: Whether a checkpoint is wanted at this step (called in every ``on_step``).
+        """
+        raise NotImplementedError
+
+    def _save_checkpoint(self) -> None:
+        raise NotImplementedError
+
+    def _write_requested_checkpoint(self) -> None:
+        self._checkpoint_requested = False
+        self._save_checkpoint()
+
+    def _on_step(self) -> bool:
+        dones = self.locals.get("dones")  # type: ignore[attr-defined]
+        self._episode_ended = dones is None or len(dones) != 1 or bool(dones[0])
+        self._rollout_stored = False
+        if self._checkpoint_due():
+            self._checkpoint_requested = True
+        if self._checkpoint_requested and self.save_at_once:
+            self._write_requested_checkpoint()
+        return True
+
+    def _on_rollout_start(self) -> None:
+        if self._checkpoint_requested and self._episode_ended:
+            self._write_requested_checkpoint()
+
+    def _on_rollout_end(self) -> None:
+        self._rollout_stored = True
+
+    def _on_training_end(self) -> None:
+        # Not after an interruption inside a rollout (rl-zoo3 calls on_training_end on Ctrl-C): its last
+        # transition is not stored yet.
+        if self._checkpoint_requested and self._rollout_stored:
+            self._write_requested_checkpoint()
+
+
 class OfflinePretrainCallback(BaseCallback):
     """
     Run ``gradient_steps`` updates on what the replay buffer holds before the first online step.

@@ -1,6 +1,7 @@
 """Crash-safe files: atomic writes, stale temp-file clean-up and clear errors for damaged files."""
 
 import contextlib
+import glob
 import os
 import pathlib
 import re
@@ -41,7 +42,8 @@ def atomic_write(path: str | pathlib.Path, mode: str = "wb") -> Iterator[IO]:
     Open a temporary file next to ``path``; on success flush, fsync and ``os.replace`` it onto ``path``.
 
     A kill at any moment leaves either the old complete file or the new complete one at ``path``, never a
-    partial one; on an exception the temporary file is removed and ``path`` is untouched.
+    partial one; on an exception the temporary file is removed and ``path`` is untouched. Temporary files of
+    ``path`` that killed writers left behind are removed first (see :func:`remove_stale_temp_files_of`).
 
     :param path: Final path (its folder is created if needed).
     :param mode: ``"wb"`` or ``"w"`` (text, UTF-8).
@@ -51,6 +53,7 @@ def atomic_write(path: str | pathlib.Path, mode: str = "wb") -> Iterator[IO]:
         raise ValueError(f"atomic_write: mode must be 'wb' or 'w', got {mode!r}")
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temp_files_of(path)
     temp = temp_path_for(path)
     try:
         with open(temp, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as file:
@@ -79,9 +82,11 @@ def write_text_atomic(path: str | pathlib.Path, text: str) -> None:
 def _pid_alive(pid: int) -> bool:
     if pid == os.getpid():
         return True
+    if pid <= 0:
+        return False  # no writer has such a pid (and kill(0) would signal this process group)
     try:
         os.kill(pid, 0)
-    except ProcessLookupError:
+    except (ProcessLookupError, OverflowError):
         return False
     except PermissionError:
         return True
@@ -104,6 +109,28 @@ def remove_stale_temp_files(folder: str | pathlib.Path) -> list[pathlib.Path]:
     for entry in folder.iterdir():
         match = _TEMP_PATTERN.match(entry.name)
         if match and entry.is_file() and not _pid_alive(int(match["pid"])):
+            with contextlib.suppress(FileNotFoundError):
+                entry.unlink()
+                removed.append(entry)
+    return removed
+
+
+def remove_stale_temp_files_of(path: str | pathlib.Path) -> list[pathlib.Path]:
+    """
+    Delete the temporary files of ``path`` (``.<name>.tmp-<pid>``) whose writer process is dead.
+
+    Only this file's: other files of the folder may be written right now by processes of another machine
+    sharing it, whose pids mean nothing here.
+
+    :param path: Final path of a file.
+    :return: The removed paths.
+    """
+    path = pathlib.Path(path)
+    removed = []
+    for name in glob.glob(f"{glob.escape(str(path.parent / f'.{path.name}'))}{TEMP_MARKER}*"):
+        entry = pathlib.Path(name)
+        match = _TEMP_PATTERN.match(entry.name)
+        if match and match["name"] == path.name and entry.is_file() and not _pid_alive(int(match["pid"])):
             with contextlib.suppress(FileNotFoundError):
                 entry.unlink()
                 removed.append(entry)
