@@ -368,6 +368,22 @@ def test_wheel_ships_hook_and_hyperparams(tmp_path):
     assert {"zoo_plugin/hyperparams/qtopt.yml", "zoo_plugin/hyperparams/qtopt_paper.yml"} <= names
     assert "sb3_qtopt_zoo.pth," in recorded
     assert pth.startswith("import zoo_plugin._hook")
+    # Installed from the wheel, the recipes (quickstart, benchmarks) are read from the copy inside the package.
+    installed = tmp_path / "site"
+    with zipfile.ZipFile(wheel_path) as wheel:
+        wheel.extractall(installed)
+    script = "from zoo_plugin.recipes import read_entry; import zoo_plugin; read_entry('PandaReach-v3'); "
+    script += "print(zoo_plugin.hyperparams_file('qtopt.yml'))"
+    found = subprocess.run(
+        [sys.executable, "-c", script],
+        env={**zoo_env(), "PYTHONPATH": str(installed)},
+        cwd=tmp_path,
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    ).stdout.strip()
+    assert Path(found) == installed / "zoo_plugin" / "hyperparams" / "qtopt.yml"
 
 
 # ----------------------------------------------------------------------------------- in-process units
