@@ -229,8 +229,13 @@ def patch_utils(utils: ModuleType) -> None:
     :param utils: The ``rl_zoo3.utils`` module.
     """
     from sb3_qtopt import QTOpt
+    from sb3_qtopt.common.quiet import drop_adroit_notice, silence_pybullet_connect
 
     utils.ALGOS[ALGO_NAME] = QTOpt
+    # Before rl-zoo3 imports panda-gym (rl_zoo3.import_envs) and --gym-packages gymnasium_robotics: output that the
+    # user cannot act on (pybullet's lines at every env, the Adroit notice).
+    silence_pybullet_connect()
+    drop_adroit_notice()
     # ``StoreDict`` (``-params key:value``) evaluates values in this module's namespace.
     _inject_names(vars(utils))
 
@@ -532,15 +537,21 @@ def _wrap_create_callbacks(manager_class: type) -> None:
         original(self)
         if self.algo != ALGO_NAME:
             return
-        from stable_baselines3.common.callbacks import CheckpointCallback
+        from stable_baselines3.common.callbacks import CheckpointCallback, ProgressBarCallback
 
+        from sb3_qtopt.common.progress import ProgressCallback
         from zoo_plugin.resume import qtopt_checkpoint_callback
 
-        # --save-freq checkpoints without the replay buffer cannot resume a QT-Opt run.
-        self.callbacks = [
-            qtopt_checkpoint_callback(callback) if type(callback) is CheckpointCallback else callback
-            for callback in self.callbacks
-        ]
+        def replace(callback: Any) -> Any:
+            if type(callback) is CheckpointCallback:
+                # --save-freq checkpoints without the replay buffer cannot resume a QT-Opt run.
+                return qtopt_checkpoint_callback(callback)
+            if type(callback) is ProgressBarCallback:
+                # --progress: SB3's rich bar shows nothing in a log file until the run ends; lines are written there.
+                return ProgressCallback()
+            return callback
+
+        self.callbacks = [replace(callback) for callback in self.callbacks]
 
     manager_class.create_callbacks = _mark_wrapped(create_callbacks, original)
 

@@ -16,6 +16,7 @@ import os
 import warnings
 
 import optuna
+from optuna.exceptions import ExperimentalWarning
 from optuna.storages import RDBStorage
 
 HEARTBEAT_INTERVAL_ENV = "SB3_QTOPT_ZOO_HEARTBEAT_INTERVAL"
@@ -83,7 +84,14 @@ def heartbeat_storage(url: str) -> HeartbeatRDBStorage | None:
     if settings is None:
         return None
     interval, grace = settings
-    return HeartbeatRDBStorage(url, heartbeat_interval=interval, grace_period=grace)
+    with warnings.catch_warnings():
+        # Experimental since Optuna 2.9 and stable in use; the warning would only tell the user about our choice.
+        warnings.filterwarnings(
+            "ignore",
+            message=r"Argument ``(heartbeat_interval|grace_period)`` is an experimental feature",
+            category=ExperimentalWarning,
+        )
+        return HeartbeatRDBStorage(url, heartbeat_interval=interval, grace_period=grace)
 
 
 def fail_stale_trials(storage: RDBStorage, study_name: str) -> list[int]:
@@ -101,7 +109,7 @@ def fail_stale_trials(storage: RDBStorage, study_name: str) -> list[int]:
     running = {trial.number for trial in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,))}
     with warnings.catch_warnings():
         # Experimental in Optuna since 2.9, and what ``study.optimize`` itself calls.
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        warnings.filterwarnings("ignore", message=r".*fail_stale_trials is experimental", category=ExperimentalWarning)
         optuna.storages.fail_stale_trials(study)
     failed = sorted(
         trial.number

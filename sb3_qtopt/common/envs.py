@@ -66,6 +66,9 @@ def ensure_panda_gym_registered(env_id: str | None = None) -> None:
     if env_id is not None and is_fetch_env_id(env_id):
         ensure_gymnasium_robotics_registered(env_id)
     elif env_id is None or env_id.startswith("Panda"):
+        from sb3_qtopt.common.quiet import silence_pybullet_connect
+
+        silence_pybullet_connect()  # before panda_gym's import, which imports pybullet
         import panda_gym  # noqa: F401
 
 

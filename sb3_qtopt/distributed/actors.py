@@ -8,6 +8,7 @@ call): an actor restarted by Ray, which lost everything, catches up from its nex
 import copy
 import os
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -16,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 import ray
 import torch as th
+from ray.util.annotations import RayDeprecationWarning
 from stable_baselines3.common.noise import ActionNoise, VectorizedActionNoise
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -27,7 +29,12 @@ from sb3_qtopt.distributed.weights import AlgorithmView, PolicySpec, batch_to, l
 
 
 def _was_restarted() -> bool:
-    return ray.is_initialized() and ray.get_runtime_context().was_current_actor_reconstructed
+    if not ray.is_initialized():
+        return False
+    with warnings.catch_warnings():
+        # Ray's own property reads its deprecated ``actor_id``: a RayDeprecationWarning in every actor, about Ray's code.
+        warnings.filterwarnings("ignore", message=r"This API is deprecated", category=RayDeprecationWarning)
+        return ray.get_runtime_context().was_current_actor_reconstructed
 
 
 class _Actor:
