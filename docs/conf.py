@@ -8,7 +8,7 @@ import sys
 sys.path.insert(0, os.path.abspath(".."))
 sys.path.insert(0, os.path.abspath("_ext"))
 
-from sb3_qtopt.version import __version__  # noqa: E402
+from sb3_qtopt.version import __version__
 
 project = "sb3-qtopt"
 author = "the sb3-qtopt developers"
@@ -34,4 +34,5 @@ autodoc_default_options = {"member-order": "bysource"}
 autodoc_typehints = "description"
 autodoc_class_signature = "separated"
 # Optional dependencies: the API pages build without them (their modules import them lazily or at the top).
-autodoc_mock_imports = [name for name in ("ray", "minari", "gymnasium_robotics", "mujoco") if importlib.util.find_spec(name) is None]
+OPTIONAL = ("ray", "minari", "gymnasium_robotics", "mujoco")
+autodoc_mock_imports = [name for name in OPTIONAL if importlib.util.find_spec(name) is None]

@@ -25,6 +25,7 @@ parser.add_argument("--offline-steps", type=int, default=30_000, help="env steps
 parser.add_argument("--pretrain-steps", type=int, default=None, help="offline gradient steps (default: offline-steps / 6)")
 parser.add_argument("--online-steps", type=int, default=70_000, help="env steps of online training")
 parser.add_argument("--episodes", type=int, default=50, help="test episodes at the end")
+parser.add_argument("--net-arch", type=int, nargs="+", default=[256, 256], help="hidden layers of the Q-networks")
 parser.add_argument("--out", type=Path, default=Path("."), help="folder for the data set and the model")
 args = parser.parse_args()
 
@@ -38,7 +39,7 @@ model = QTOpt(
     tau=0.05,
     lagged_target_interval=200,
     target_bounds=(-20.0, 0.0),  # -1 / (1 - gamma) for the sparse -1/0 reward
-    policy_kwargs=dict(net_arch=[256, 256]),
+    policy_kwargs=dict(net_arch=args.net_arch),
     seed=0,
 )
 dataset = args.out / f"{args.env}_pd_{args.offline_steps}.npz"
@@ -46,8 +47,8 @@ callbacks = [
     PDExpertCallback(n_offline_steps=args.offline_steps, mode="paper", dataset_path=dataset, seed=0),
     OfflinePretrainCallback(gradient_steps=args.pretrain_steps or max(1, args.offline_steps // 6)),
 ]
-# learn()'s budget counts the expert steps too, as the paper's figures do
-model.learn(args.offline_steps + args.online_steps, callback=callbacks)
+# The expert transitions do not count in num_timesteps (the paper's figures add them to the x axis)
+model.learn(args.online_steps, callback=callbacks)
 model.save(args.out / "qtopt_push")
 print(f"expert data: {dataset} ({model.replay_buffer.size()} transitions in the buffer)")
 print(f"success rate: {success_rate(model, args.env, n_episodes=args.episodes):.2f}")

@@ -37,7 +37,7 @@ callbacks = [
     ExpertCallback(swing_up, n_offline_steps=args.offline_steps, seed=0),
     OfflinePretrainCallback(gradient_steps=max(1, args.offline_steps // 10)),
 ]
-model.learn(args.offline_steps + args.online_steps, callback=callbacks)
+model.learn(args.online_steps, callback=callbacks)  # the expert data come on top
 mean_reward, _ = evaluate_policy(model, env, n_eval_episodes=args.episodes)
 # Random actions score about -1200, the expert about -150
 print(f"mean episode reward: {mean_reward:.0f}")
