@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from envs import PointGoalEnv
@@ -202,6 +203,29 @@ def test_npz_to_minari_and_callback_dataset_path(tmp_path):
         learn(ExpertCallback(swing, n_offline_steps=100, dataset_path="qtopt/swing-v0", mixture="random"))
     with pytest.raises(ValueError, match=r"neither a \.npz file, a folder holding a Minari dataset, nor a Minari dataset id"):
         ExpertCallback(swing, dataset_path=str(tmp_path / "no-version"))
+
+
+class NotRecorded(gym.Wrapper):
+    """A user wrapper that does not record its constructor arguments (no ``RecordConstructorArgs``)."""
+
+
+def test_datasets_written_from_a_monitored_vec_env_recover_their_env():
+    # make_vec_env (and the zoo) wrap every env in SB3's Monitor, which gym.make cannot re-create from a spec
+    def learn(env, callback):
+        model = SAC("MlpPolicy", env, buffer_size=500, learning_starts=10, policy_kwargs=dict(net_arch=[8]))
+        model.learn(2, callback=callback)
+
+    learn(pendulum(1), ExpertCallback(swing, n_offline_steps=60, dataset_path="qtopt/monitored-v0", seed=0))
+    recovered = minari.load_dataset("qtopt/monitored-v0").recover_environment()
+    assert recovered.spec.id == "Pendulum-v1" and recovered.spec.additional_wrappers == ()
+    recovered.reset(seed=0)
+    recovered.step(recovered.action_space.sample())
+
+    # A wrapper of the user's that records nothing is left out too, with a warning that names it
+    env = make_vec_env("Pendulum-v1", n_envs=1, seed=0, wrapper_class=NotRecorded)
+    with pytest.warns(UserWarning, match=r"without the wrappers \['NotRecorded'\]"):
+        learn(env, ExpertCallback(swing, n_offline_steps=60, dataset_path="qtopt/wrapped-v0", seed=0))
+    assert minari.load_dataset("qtopt/wrapped-v0").recover_environment().spec.id == "Pendulum-v1"
 
 
 def test_import_does_not_load_minari():

@@ -9,6 +9,7 @@ reset), the dataset metadata key ``"sb3_qtopt"`` (env id, mixture, seed, expert.
 metadata ``sb3_qtopt_kind`` and ``sb3_qtopt_failure``.
 """
 
+import dataclasses
 import os
 import shutil
 import tempfile
@@ -99,6 +100,32 @@ def open_minari_dataset(source: Any) -> Any:
     return minari.MinariDataset(data_path)
 
 
+# Wrappers that keep no constructor arguments but change nothing of the task: left out of a stored spec quietly.
+# SB3's Monitor (make_vec_env and the zoo add it) only records episode statistics; SeededResetWrapper only seeds.
+BOOKKEEPING_WRAPPERS = ("stable_baselines3.common.monitor:Monitor", "sb3_qtopt.common.wrappers:SeededResetWrapper")
+
+
+def recoverable_spec(env_spec: EnvSpec) -> EnvSpec:
+    """
+    The spec without the wrappers that ``gym.make`` cannot re-create, so that ``recover_environment()`` works.
+
+    Gymnasium re-creates a wrapper only from the constructor arguments it recorded (``RecordConstructorArgs``); a spec
+    read from a wrapped env (``env.spec``) also lists wrappers that recorded none, and ``gym.make`` then refuses it.
+
+    :param env_spec: The env's spec, e.g. ``vec_env.get_attr("spec")[0]``.
+    :return: The same spec with only the re-creatable wrappers.
+    """
+    kept = tuple(wrapper for wrapper in env_spec.additional_wrappers if wrapper.kwargs is not None)
+    dropped = [w.name for w in env_spec.additional_wrappers if w.kwargs is None and w.entry_point not in BOOKKEEPING_WRAPPERS]
+    if dropped:
+        warnings.warn(
+            f"The env spec is stored without the wrappers {dropped}, which do not record their constructor arguments "
+            "(gymnasium.utils.RecordConstructorArgs): recover_environment() makes the env without them",
+            stacklevel=3,
+        )
+    return dataclasses.replace(env_spec, additional_wrappers=kept)
+
+
 def save_minari_dataset(
     dataset: OfflineDataset,
     dataset_id: str,
@@ -135,6 +162,8 @@ def save_minari_dataset(
         import gymnasium as gym
 
         env_spec = gym.spec(env_spec)
+    if env_spec is not None:
+        env_spec = recoverable_spec(env_spec)
     episodes = []
     for episode in dataset.episodes():
         actions = unscale_actions(episode.actions.reshape(len(episode.actions), *box.shape), box).astype(box.dtype)
