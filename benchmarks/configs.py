@@ -47,7 +47,7 @@ class Experiment:
     :param model_kwargs: Keyword arguments of the algorithm: all of them for a configuration built from a recipe,
         else the ones that differ from ``QTOPT_KWARGS`` / ``TQC_KWARGS``.
     :param buffer_kwargs: Keyword arguments of the replay buffer: all of them for a configuration built from a
-        recipe, else the ones added to the HER defaults (and ``DYNAMIC_KWARGS`` for ``"dynamic"``).
+        recipe, else the ones added to ``HER_KWARGS``.
     :param description: What the configuration stands for in the paper.
     :param same_run_as: Another configuration that differs only in its budget (and so in the buffer's
         capacity, which matters only once the buffer is full): its runs, cut at this budget, count as

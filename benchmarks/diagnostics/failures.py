@@ -6,17 +6,21 @@ Loads a saved model (a checkpoint's ``model.zip``), runs deterministic test epis
 episodes that succeeded, that never moved the object, that dropped it off the table, that lifted it but missed, and
 that moved it without lifting (the final distances of the failures come with them).
 
-    OMP_NUM_THREADS=1 python benchmarks/failures.py benchmarks/checkpoints/<config>/<seed>/step-<n>/model.zip \
+    OMP_NUM_THREADS=1 python benchmarks/diagnostics/failures.py benchmarks/checkpoints/<config>/<seed>/step-<n>/model.zip \
         --env PandaPickAndPlace-v3 --seed 3 --episodes 100 --out benchmarks/results/failures_<config>_<seed>.json
 """
 
 import argparse
 import json
+import sys
 from collections import Counter
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+
+# benchmarks/: configs.py, imported by name as when the script is run from there.
+BENCHMARKS = Path(__file__).resolve().parents[1]
 
 # panda-gym's cube has half-size 0.02: a goal or an object above this (plus a margin) is off the table.
 TABLE_HEIGHT = 0.02
@@ -58,6 +62,8 @@ def main() -> None:
 
     import panda_gym  # noqa: F401
     import torch as th
+
+    sys.path.insert(0, str(BENCHMARKS))
     from configs import eval_seed, load_trained, parse_search
 
     th.set_num_threads(1)

@@ -10,8 +10,8 @@ expert's sign, and the cosine of the two translation commands. Prints a table an
 
 Example::
 
-    OMP_NUM_THREADS=1 python benchmarks/offline_probe.py --config pickplace_full_her --steps 20000
-    OMP_NUM_THREADS=1 python benchmarks/offline_probe.py --set conservative_weight=1.0 --label cql1
+    OMP_NUM_THREADS=1 python benchmarks/diagnostics/offline_probe.py --config pickplace_full_her --steps 20000
+    OMP_NUM_THREADS=1 python benchmarks/diagnostics/offline_probe.py --set conservative_weight=1.0 --label cql1
 """
 
 import argparse
@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-RESULTS = Path(__file__).parent / "results" / "offline_probe"
+BENCHMARKS = Path(__file__).resolve().parents[1]  # configs.py, imported by name
+RESULTS = BENCHMARKS / "results" / "offline_probe"
 
 
 def expert_states(env_id: str, n_episodes: int, seed: int) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -83,7 +84,7 @@ def main() -> None:
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="override model keyword arguments")
     parser.add_argument("--label", default="default")
     args = parser.parse_args()
-    sys.path.insert(0, str(Path(__file__).parent))
+    sys.path.insert(0, str(BENCHMARKS))
 
     import panda_gym  # noqa: F401
     import torch as th

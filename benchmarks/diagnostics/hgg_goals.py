@@ -7,18 +7,22 @@ success distance) next to the share of real PandaPickAndPlace goals in the air.
 
 Usage::
 
-    python benchmarks/hgg_goals.py --out benchmarks/results/hgg_goals.md
+    python benchmarks/diagnostics/hgg_goals.py --out benchmarks/results/hgg_goals.md
 """
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import panda_gym  # noqa: F401  (registers the Panda environments)
-from run import CHECKPOINTS, checkpoint_folders
 from stable_baselines3.common.save_util import load_from_pkl, load_from_zip_file
+
+# benchmarks/: run.py, imported by name as when the script is run from there.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from run import CHECKPOINTS, checkpoint_folders
 
 ENV_ID = "PandaPickAndPlace-v3"
 

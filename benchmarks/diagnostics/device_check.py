@@ -9,21 +9,26 @@ a lent device machine (``docs/guide/distributed.md``); on a laptop it runs too, 
 
 Example::
 
-    OMP_NUM_THREADS=1 python benchmarks/device_check.py --out benchmarks/results/device_check.json
+    OMP_NUM_THREADS=1 python benchmarks/diagnostics/device_check.py --out benchmarks/results/device_check.json
 """
 
 import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import distributed as throughput  # benchmarks/distributed.py
 import torch as th
 
-RESULTS = Path(__file__).parent / "results"
+# benchmarks/: distributed.py, imported by name as when the script is run from there.
+BENCHMARKS = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(BENCHMARKS))
+import distributed as throughput  # noqa: E402  (benchmarks/distributed.py)
+
+RESULTS = BENCHMARKS / "results"
 FILL_STEPS = 2_000
 
 

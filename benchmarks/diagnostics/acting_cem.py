@@ -7,7 +7,7 @@ Each model (a checkpoint's ``model.zip`` with the seed of its run) is evaluated 
 episodes than the ones it is reported on) once per setting, through ``QTOpt.set_acting``; one json line per model and
 setting is appended to ``--out``.
 
-    OMP_NUM_THREADS=1 python benchmarks/acting_cem.py \
+    OMP_NUM_THREADS=1 python benchmarks/diagnostics/acting_cem.py \
         benchmarks/checkpoints/pickplace_v3_relabel_mean_heads/3/step-000120000/model.zip:3 \
         --settings 64x6x2 256x10x3 --heads first mean min --episodes 100 --out benchmarks/results/acting_cem.jsonl
 """
@@ -15,7 +15,11 @@ setting is appended to ``--out``.
 import argparse
 import itertools
 import json
+import sys
 from pathlib import Path
+
+# benchmarks/: configs.py, imported by name as when the script is run from there.
+BENCHMARKS = Path(__file__).resolve().parents[1]
 
 # Seeds of the held-out episodes start this far after the test episodes' first seed.
 HELD_OUT_OFFSET = 50_000
@@ -34,6 +38,8 @@ def main() -> None:
     args = parser.parse_args()
 
     import torch as th
+
+    sys.path.insert(0, str(BENCHMARKS))
     from configs import eval_seed, load_trained, parse_search
 
     from sb3_qtopt.common.evaluation import evaluate_success

@@ -11,17 +11,21 @@ the trained search (also by the grip's distance to the object, for tasks with an
 the online critic's mean TD error under each target and the time of one batch's targets. One json line per
 checkpoint and search is appended to ``--out``.
 
-    OMP_NUM_THREADS=1 python benchmarks/target_cem.py benchmarks/checkpoints/fetch_push_full_her/1/step-000120000 \
+    OMP_NUM_THREADS=1 python benchmarks/diagnostics/target_cem.py benchmarks/checkpoints/fetch_push_full_her/1/step-000120000 \
         --env FetchPush-v4 --out benchmarks/results/target_cem.jsonl
 """
 
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+# benchmarks/: configs.py, imported by name as when the script is run from there.
+BENCHMARKS = Path(__file__).resolve().parents[1]
 
 # Bands of the grip's distance to the object in the next observation (m): at the object, near it, away from it.
 DISTANCE_BANDS = ((0.0, 0.03), (0.03, 0.1), (0.1, float("inf")))
@@ -69,6 +73,8 @@ def main() -> None:
     args = parser.parse_args()
 
     import torch as th
+
+    sys.path.insert(0, str(BENCHMARKS))
     from configs import load_trained
 
     th.set_num_threads(1)
