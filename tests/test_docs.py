@@ -27,8 +27,9 @@ LAB_TOKENS = {
 
 
 def user_pages() -> list[Path]:
-    """README.md and every page of docs/ except the lab notes (and the included CHANGELOG)."""
-    pages = [ROOT / "README.md", *sorted(DOCS.rglob("*.md"))]
+    """README.md, the zoo plugin's and every page of docs/ except the lab notes (and the included CHANGELOG)."""
+    # zoo_plugin/README.md: its commands are included in the rl-zoo3 guide page
+    pages = [ROOT / "README.md", ROOT / "zoo_plugin" / "README.md", *sorted(DOCS.rglob("*.md"))]
     return [page for page in pages if "lab" not in page.relative_to(ROOT).parts and "_build" not in page.parts]
 
 
