@@ -441,8 +441,6 @@ def grid(folder: Path | None = None) -> dict[str, Experiment]:
         "fig7_hgg_dynamic": dataclasses.replace(pick_ablation, hgg=True, description="HGG + dynamic"),
         "fig7_her_normal": normal_buffer(pick_ablation, "HER + normal", same_run_as="fig5_normal"),
         "fig7_hgg_normal": normal_buffer(pick_ablation, "HGG + normal", hgg=True),
-        # The same configuration rerun after HGG moved from the buffer into HGGCallback: must match the above.
-        "fig7_hgg_normal_callback": normal_buffer(pick_ablation, "HGG + normal, HGG as a callback", hgg=True),
         # Fig. 8
         "fig8_30k": dataclasses.replace(pick_ablation, description="30k offline steps", same_run_as="pickplace_full_her"),
         "fig8_10k": dataclasses.replace(pick_ablation, offline_steps=10_000, description="10k offline steps"),
@@ -478,9 +476,9 @@ def _check_shared_runs(experiments: dict[str, Experiment]) -> None:
             raise ValueError(f"{name} cannot share the runs of {experiment.same_run_as}: differs in {differing or 'budget'}")
 
 
-# Configurations that left the grid with the levers QTOptPolicy dropped (their result folders stay as records):
-# pickplace_v1_relabel_ln (LayerNorm critics), pickplace_v11_acting_snapshots and pickplace_v12_eval_snapshots
-# (acting on snapshots of the online critic).
+# Configurations that left the grid: pickplace_v1_relabel_ln (LayerNorm critics), pickplace_v11_acting_snapshots and
+# pickplace_v12_eval_snapshots (acting on snapshots of the online critic), levers QTOptPolicy dropped, and
+# fig7_hgg_normal_callback (fig7_hgg_normal rerun once HGG became a callback). Their runs: benchmarks/results/PRUNED.md.
 EXPERIMENTS: dict[str, Experiment] = grid()
 
 # Tiny runs for the runner's crash-safety tests (tests/test_run_crash_safety.py): run.py accepts them, but

@@ -22,6 +22,15 @@ from scipy import stats
 
 RESULTS = Path(__file__).parent / "results"
 GROUPS = {
+    # The Results page (docs/results.md): the shipped recipes, the paper's method and TQC + HER.
+    "results_pickplace": [
+        "pickplace_v19_action_penalty",
+        "pickplace_full_her",
+        "pickplace_normal_her",
+        "pickplace_full_hgg",
+        "pickplace_tqc_her",
+    ],
+    "results_push": ["push_v18_action_penalty", "push_full_her", "push_tqc_her"],
     "headline_pickplace": [
         "pickplace_v19_action_penalty",
         "pickplace_full_her",
@@ -49,12 +58,9 @@ GROUPS = {
     "fig5": ["fig5_online", "fig5_normal"],
     "fig6": ["fig6_paper_mix", "fig6_pd_episode", "fig6_random"],
     "fig7": ["fig7_her_dynamic", "fig7_hgg_dynamic", "fig7_her_normal", "fig7_hgg_normal"],
-    # Issue 15: HGG moved from the buffer into HGGCallback; the same configuration rerun through the new code.
-    "hgg_callback_check": ["fig7_hgg_normal", "fig7_hgg_normal_callback"],
     # Issue 13: candidate levers on the normal-buffer headline.
     "pickplace_candidates": [
         "pickplace_normal_her",
-        "pickplace_v1_relabel_ln",
         "pickplace_v2_relabel",
         "pickplace_v3_relabel_mean_heads",
         "pickplace_v4_lr_decay",
@@ -64,8 +70,6 @@ GROUPS = {
         "pickplace_v8_acting_cem",
         "pickplace_v9_n_step3",
         "pickplace_v10_utd2_acting_cem",
-        "pickplace_v11_acting_snapshots",
-        "pickplace_v12_eval_snapshots",
         "pickplace_v13_target_cem",
         "pickplace_v14_obs_norm_acting_cem",
         "pickplace_v15_obs_norm_utd2",
@@ -125,7 +129,6 @@ CLAIMS = [
 ]
 # Issue 13's levers, as (lever, candidate configuration, the configuration it changes): README's ablation table.
 ABLATIONS = [
-    ("relabelled successes terminal + LayerNorm critics", "pickplace_v1_relabel_ln", "pickplace_normal_her"),
     ("relabelled successes terminal (relabel_dones)", "pickplace_v2_relabel", "pickplace_normal_her"),
     ("relabel_dones + act on the mean of the Q-heads", "pickplace_v3_relabel_mean_heads", "pickplace_normal_her"),
     ("v3 + learning rate 1e-3 -> 1e-4 linearly", "pickplace_v4_lr_decay", "pickplace_v3_relabel_mean_heads"),
@@ -136,8 +139,6 @@ ABLATIONS = [
     ("v3 acting with a wider CEM (256 x 10 x 3)", "pickplace_v8_acting_cem", "pickplace_v3_relabel_mean_heads"),
     ("v8 + 3-step returns", "pickplace_v9_n_step3", "pickplace_v8_acting_cem"),
     ("v8 + 2 gradient steps per env step (distributed)", "pickplace_v10_utd2_acting_cem", "pickplace_v8_acting_cem"),
-    ("v8 + an acting snapshot 5k steps old", "pickplace_v11_acting_snapshots", "pickplace_v8_acting_cem"),
-    ("v8 + the snapshot for evaluation only", "pickplace_v12_eval_snapshots", "pickplace_v8_acting_cem"),
     ("v8 + a wider target search (32 x 4 x 2)", "pickplace_v13_target_cem", "pickplace_v8_acting_cem"),
     ("v5 acting with v8's wider CEM (256 x 10 x 3)", "pickplace_v14_obs_norm_acting_cem", "pickplace_v5_obs_norm"),
     ("v5 + 2 gradient steps per env step (distributed)", "pickplace_v15_obs_norm_utd2", "pickplace_v5_obs_norm"),
@@ -397,13 +398,13 @@ def main() -> None:
         table()
         + "\n\nHeadline runs, seed by seed (finished runs):\n\n"
         + per_seed_table(headline)
-        + "\n\nIssue 12: the same recipe through distributed.learn and model.learn, seed by seed (finished runs):\n\n"
+        + "\n\nThe same recipe through distributed.learn and model.learn, seed by seed (finished runs):\n\n"
         + per_seed_table(GROUPS["pickplace_distributed"])
-        + "\n\nIssue 16: Fetch tasks, seed by seed (finished runs):\n\n"
+        + "\n\nFetch tasks, seed by seed (finished runs):\n\n"
         + per_seed_table(GROUPS["headline_fetch_pickplace"] + GROUPS["headline_fetch_push"])
         + "\n\nPaper claims (final success of finished runs):\n\n"
         + claims_table()
-        + "\n\nIssue 13 levers (finished runs):\n\n"
+        + "\n\nLevers of the learning-quality work (finished runs):\n\n"
         + ablation_table()
     )
     (RESULTS / "results.md").write_text(markdown + "\n")
