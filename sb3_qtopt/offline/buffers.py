@@ -1,12 +1,12 @@
 """Offline data into any SB3 replay buffer, marked offline where the buffer can tell offline from online."""
 
 import warnings
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from stable_baselines3.common.buffers import BaseBuffer
 
-if TYPE_CHECKING:  # a runtime import would close a cycle: experts.callback imports this module
-    from sb3_qtopt.offline.dataset import OfflineDataset
+from sb3_qtopt.offline.dataset import OfflineDataset
+from sb3_qtopt.offline.minari_io import load_minari_dataset
 
 # Set on the replay buffer once it holds offline data: it travels with save/load_replay_buffer
 BUFFER_MARKER = "_pd_expert_offline_steps"
@@ -28,7 +28,7 @@ def offline_steps_in(buffer: Any) -> int:
     return round(float(fraction) * buffer.size() * buffer.n_envs)
 
 
-def check_dataset_fits(dataset: "OfflineDataset", buffer: BaseBuffer, name: str) -> None:
+def check_dataset_fits(dataset: OfflineDataset, buffer: BaseBuffer, name: str) -> None:
     """
     Check that the observations and actions of a dataset have the buffer's structure and shapes.
 
@@ -65,7 +65,7 @@ def check_dataset_fits(dataset: "OfflineDataset", buffer: BaseBuffer, name: str)
 
 def add_offline_data(
     replay_buffer: BaseBuffer,
-    dataset: "OfflineDataset",
+    dataset: OfflineDataset,
     n_steps: int | None = None,
     progress_bar: bool = False,
     name: str = "offline dataset",
@@ -120,7 +120,5 @@ def load_minari_into_buffer(
     :return: Number of transitions added.
     :raises ValueError: Naming the dataset and the mismatching space.
     """
-    from sb3_qtopt.offline.minari_io import load_minari_dataset
-
     dataset = load_minari_dataset(source, replay_buffer.observation_space, replay_buffer.action_space)
     return add_offline_data(replay_buffer, dataset, n_steps, progress_bar, name=dataset.metadata["minari_dataset_id"])
