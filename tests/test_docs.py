@@ -103,6 +103,14 @@ def test_user_pages_carry_no_lab_tokens():
     assert not found, "lab tokens in user pages (move the narrative to docs/lab/):\n" + "\n".join(found)
 
 
+def test_long_pages_have_a_table_of_contents():
+    pages = [page for page in DOCS.rglob("*.md") if "_build" not in page.parts and "api" not in page.parts]
+    long_pages = [page for page in pages if len(page.read_text().splitlines()) > 40]
+    assert DOCS / "results.md" in long_pages
+    missing = [str(page.relative_to(ROOT)) for page in long_pages if "{contents}" not in page.read_text()]
+    assert not missing, f"long pages without a {{contents}} directive: {missing}"
+
+
 def test_lab_token_patterns():
     # The patterns catch the record's tokens and leave env ids, configuration names and versions alone.
     caught = ["issue 13", "the v19 recipe", "(v5)", "machine E", "2026-12-18"]

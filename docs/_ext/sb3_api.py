@@ -66,10 +66,14 @@ class PackageAPI(SphinxDirective):
     def run(self) -> list[nodes.Node]:
         package = self.arguments[0]
         packages = public_packages()
+        names = sorted(_all(package), key=lambda n: (n.startswith("_"), n.lower()))
+        homes = {name: home_of(name, package, packages) for name in names}
+        # A table of contents: every name of the page, those documented elsewhere linked to their entry.
         lines = [f".. automodule:: {package}", "   :no-members:", ""]
+        lines += [f"- :py:obj:`{name} <{homes[name]}.{name}>`" for name in names] + [""]
         elsewhere = []
-        for name in sorted(_all(package), key=lambda n: (n.startswith("_"), n.lower())):
-            home = home_of(name, package, packages)
+        for name in names:
+            home = homes[name]
             if home != package:
                 elsewhere.append(f"- ``{name}``: :py:obj:`{home}.{name}`")
                 continue
