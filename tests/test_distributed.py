@@ -438,3 +438,22 @@ def test_panda_reach_learns_distributed():
     run.learn(3000)
     assert run.summary["utd_ratio"] == pytest.approx(1.0, abs=1e-3)
     assert success_rate(model, "PandaReach-v3", n_episodes=30) >= 0.9
+
+
+def test_actors_ask_ray_without_its_deprecation_warning():
+    # Ray's was_current_actor_reconstructed reads its own deprecated actor_id: a warning in every collector.
+    @ray.remote(num_cpus=0)
+    class Asker:
+        def ask(self):
+            import warnings
+
+            from sb3_qtopt.distributed.actors import _was_restarted
+
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                restarted = _was_restarted()
+            return restarted, [str(warning.message) for warning in caught]
+
+    asker = Asker.remote()
+    assert ray.get(asker.ask.remote()) == (False, [])
+    ray.kill(asker)

@@ -556,6 +556,70 @@ def _wrap_create_callbacks(manager_class: type) -> None:
     manager_class.create_callbacks = _mark_wrapped(create_callbacks, original)
 
 
+def _yml_entries(config: Any) -> set[str] | None:
+    """
+    :param config: The manager's ``config`` (a yml path, a python file or module name).
+    :return: The entry names of a yml config, ``None`` for other configs.
+    """
+    if not isinstance(config, str) or not config.endswith((".yml", ".yaml")) or not os.path.isfile(config):
+        return None
+    with open(config) as file:
+        entries = yaml.safe_load(file)
+    return set(entries) if isinstance(entries, dict) else None
+
+
+def use_default_entry(manager: Any, hyperparams: dict[str, Any], saved_hyperparams: dict[str, Any], env: Any) -> None:
+    """
+    For an env without an entry in the config, say that rl-zoo3 took the ``default`` entry and what it runs, and give
+    a ``Dict``-observation env (goal envs) ``MultiInputPolicy`` instead of the entry's ``MlpPolicy``, which SB3
+    refuses for them. A ``policy`` given with ``-params`` is kept.
+
+    :param manager: The ``ExperimentManager``.
+    :param hyperparams: Its preprocessed hyperparameters (changed in place).
+    :param saved_hyperparams: What it writes to ``config.yml`` (changed in place).
+    :param env: The training env.
+    """
+    env_id = manager.env_name.gym_id
+    entries = _yml_entries(manager.config)
+    if entries is None or env_id in entries or "default" not in entries:
+        return
+    from gymnasium import spaces
+
+    from sb3_qtopt.buffers.her_hgg_buffer import GOAL_KEYS
+
+    note = ""
+    space = env.observation_space
+    if (
+        isinstance(space, spaces.Dict)
+        and hyperparams.get("policy") == "MlpPolicy"
+        and "policy" not in (manager.custom_hyperparams or {})
+    ):
+        hyperparams["policy"] = saved_hyperparams["policy"] = "MultiInputPolicy"
+        note = ", with MultiInputPolicy for its Dict observations"
+        if set(GOAL_KEYS) <= set(space.spaces) and hyperparams.get("replay_buffer_class") is None:
+            note += " and HER (HerHggReplayBuffer, 4 future goals)"
+    print(
+        f"sb3-qtopt: {os.path.basename(manager.config)} has no entry for {env_id}: rl-zoo3 uses its generic, untuned "
+        f"`default` entry ({manager.n_timesteps} steps{note}); -n sets the steps, -params key:value the rest"
+    )
+
+
+def _wrap_preprocess_action_noise(manager_class: type) -> None:
+    original = manager_class._preprocess_action_noise
+    if _is_wrapped(original):
+        return
+
+    def _preprocess_action_noise(
+        self: Any, hyperparams: dict[str, Any], saved_hyperparams: dict[str, Any], env: Any
+    ) -> dict[str, Any]:
+        if self.algo == ALGO_NAME:
+            # The first point where the env (its observation space) and the hyperparameters are both known.
+            use_default_entry(self, hyperparams, saved_hyperparams, env)
+        return original(self, hyperparams, saved_hyperparams, env)
+
+    manager_class._preprocess_action_noise = _mark_wrapped(_preprocess_action_noise, original)
+
+
 def _wrap_load_pretrained_agent(manager_class: type) -> None:
     original = manager_class._load_pretrained_agent
     if _is_wrapped(original):
@@ -629,3 +693,4 @@ def patch_exp_manager(exp_manager: ModuleType) -> None:
     _wrap_create_callbacks(manager_class)
     _wrap_load_pretrained_agent(manager_class)
     _wrap_learn(manager_class)
+    _wrap_preprocess_action_noise(manager_class)
