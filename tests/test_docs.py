@@ -107,8 +107,13 @@ def test_long_pages_have_a_table_of_contents():
     pages = [page for page in DOCS.rglob("*.md") if "_build" not in page.parts and "api" not in page.parts]
     long_pages = [page for page in pages if len(page.read_text().splitlines()) > 40]
     assert DOCS / "results.md" in long_pages
-    missing = [str(page.relative_to(ROOT)) for page in long_pages if "{contents}" not in page.read_text()]
-    assert not missing, f"long pages without a {{contents}} directive: {missing}"
+    # {contents} lists the page's sections; a {toctree} lists the pages below it (the index pages)
+    missing = [
+        str(page.relative_to(ROOT))
+        for page in long_pages
+        if "```{contents}" not in page.read_text() and "```{toctree}" not in page.read_text()
+    ]
+    assert not missing, f"long pages without a table of contents ({{contents}} directive): {missing}"
 
 
 def test_lab_token_patterns():
