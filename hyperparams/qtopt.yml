@@ -15,8 +15,8 @@
 # The paper's exact method (dynamic buffer + EBP) for PickAndPlace and Push: hyperparams/qtopt_paper.yml, used
 # with -conf (the PickAndPlace and Push entries here are our best measured recipe instead).
 
-# Any other environment (Box observations; goal-conditioned Dict envs need their own entry,
-# see PandaReach-v3, or -params policy:"'MultiInputPolicy'").
+# Any other environment: generic and untuned (a line at start says so). Dict observations (goal envs) get
+# MultiInputPolicy instead, and QTOpt stores goal envs in a HerHggReplayBuffer (zoo_plugin/registration.py).
 default:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
