@@ -255,6 +255,9 @@ class QTOpt(OffPolicyAlgorithm):
     (:class:`sb3_qtopt.buffers.HerHggReplayBuffer`, HER's ``future`` strategy, 4 sampled goals);
     an explicit ``replay_buffer_class`` always wins.
 
+    A panda-gym env given as a ``gym.Env`` or an id is wrapped in :class:`~sb3_qtopt.common.wrappers.SeededResetWrapper`
+    so that a seeded run repeats (panda-gym reseeds from OS entropy at unseeded resets); other envs are used as given.
+
     :param policy: The policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...).
     :param env: The environment to learn from (if registered in Gym, can be str; a panda-gym id needs ``import panda_gym``
         first, or the ``"panda_gym:PandaReach-v3"`` form).
@@ -480,6 +483,8 @@ class QTOpt(OffPolicyAlgorithm):
     ) -> None:
         """
         Save the model as SB3 does; a path is written atomically (a kill leaves the previous file intact).
+
+        The random state of the run is saved too, for ``QTOpt.load(..., restore_rng=True)``.
 
         :param path: Path (``.zip`` added when it has no suffix) or open binary file.
         :param exclude: Names of parameters that should be excluded in addition to the default ones.
