@@ -91,6 +91,26 @@ class PackageAPI(SphinxDirective):
         return container.children
 
 
+class ZooPatches(SphinxDirective):
+    """``.. sb3-zoo-patches::``: the table of ``sb3_qtopt.common.compat.RL_ZOO3_PATCHES`` (name, change, why, upstream)."""
+
+    def run(self) -> list[nodes.Node]:
+        from sb3_qtopt.common.compat import RL_ZOO3_PATCHES
+
+        def cell(text: str) -> str:
+            # plain words from a Python string: no reST markup but its ``literals``
+            return " ".join(text.split()).replace("|", "\\|").replace("*", "\\*")
+
+        lines = [".. list-table::", "   :header-rows: 1", "   :widths: 20 30 30 20", ""]
+        lines += ["   * - rl-zoo3 name", "     - what zoo_plugin does", "     - why", "     - what would make it unnecessary"]
+        for patch in RL_ZOO3_PATCHES:
+            lines += [f"   * - ``{patch.name}``", f"     - {cell(patch.change)}", f"     - {cell(patch.why)}"]
+            lines += [f"     - {cell(patch.upstream)}"]
+        container = nodes.container()
+        nested_parse_with_titles(self.state, StringList(lines, source="<sb3-zoo-patches>"), container)
+        return container.children
+
+
 def _drop_type_docstrings(app, what, name, obj, options, lines: list[str]) -> None:
     # autodoc falls back to the type's docstring for a constant without a ``#:`` comment (dict's, for a mapping)
     if what in ("data", "attribute") and not inspect.isclass(obj) and lines:
@@ -101,5 +121,6 @@ def _drop_type_docstrings(app, what, name, obj, options, lines: list[str]) -> No
 
 def setup(app) -> dict:
     app.add_directive("sb3-api", PackageAPI)
+    app.add_directive("sb3-zoo-patches", ZooPatches)
     app.connect("autodoc-process-docstring", _drop_type_docstrings)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
