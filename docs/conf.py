@@ -1,14 +1,15 @@
 """Sphinx configuration of the sb3-qtopt documentation (``python -m sphinx -W -b html docs docs/_build/html``)."""
 
 import importlib.util
-import os
 import sys
+from pathlib import Path
 
-# The package is imported from the checkout, installed or not.
-sys.path.insert(0, os.path.abspath(".."))
-sys.path.insert(0, os.path.abspath("_ext"))
+HERE = Path(__file__).resolve().parent
+# The package is imported from the checkout, installed or not; _ext holds this site's own directives.
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE / "_ext"))
 
-from sb3_qtopt.version import __version__
+from sb3_qtopt.version import __version__  # noqa: E402 (after the path set-up)
 
 project = "sb3-qtopt"
 author = "the sb3-qtopt developers"
