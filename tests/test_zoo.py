@@ -747,6 +747,23 @@ def test_benchmark_configurations_are_built_from_the_yml(tmp_path):
     assert edited["pickplace_full_her"] == configs.EXPERIMENTS["pickplace_full_her"]
 
 
+def test_recipe_reader_reads_entries_as_the_zoo(tmp_path):
+    from zoo_plugin.recipes import constructor_kwargs, named_specs, read_entry
+
+    kwargs = constructor_kwargs(read_entry("PandaPush-v3"))  # merged from the her-defaults anchor
+    assert kwargs["replay_buffer_class"] is HerHggReplayBuffer and kwargs["replay_buffer_kwargs"]["relabel_dones"]
+    assert kwargs["policy_kwargs"]["action_penalty"] == 0.2 and kwargs["target_bounds"] == [-20.0, 0.0]
+    assert not {"n_timesteps", "policy", "env_wrapper", "callback"} & set(kwargs)
+    assert named_specs("a.B") == [("a.B", {})] and named_specs(None) == [] and named_specs([]) == []
+    assert named_specs(["a.B", {"c.D": {"x": 1}}, {"e.F": None}]) == [("a.B", {}), ("c.D", {"x": 1}), ("e.F", {})]
+    with pytest.raises(ValueError, match="one-key"):
+        named_specs([{"a.B": {}, "c.D": {}}])
+    with pytest.raises(KeyError, match="PandaReach-v3"):  # the message lists the entries
+        read_entry("NoSuchEnv-v0")
+    with pytest.raises(FileNotFoundError, match=r"missing\.yml"):
+        read_entry("PandaReach-v3", tmp_path / "missing.yml")
+
+
 def test_benchmark_refuses_entries_it_cannot_follow(tmp_path):
     configs = _benchmark_configs()
     entries = yml_entries()
