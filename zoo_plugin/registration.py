@@ -329,6 +329,10 @@ def _wrap_init(manager_class: type) -> None:
 
     def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
         original(self, *args, **kwargs)
+        if self.algo == ALGO_NAME:
+            from zoo_plugin.resume import continue_in_run_folder
+
+            continue_in_run_folder(self)  # -i of a --save-freq checkpoint: the run goes on in its folder
         if self.algo != ALGO_NAME or signature.bind(self, *args, **kwargs).arguments.get("config"):
             return
         # rl-zoo3 looks for hyperparams/<algo>.yml inside its own package; ours ships with sb3-qtopt.

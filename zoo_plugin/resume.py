@@ -6,6 +6,8 @@ rl-zoo3's ``--save-freq`` checkpoints hold the model only, ``-i`` looks for ``re
 file it is given, and ``learn()`` restarts ``num_timesteps`` at 0. For QT-Opt the buffer *is* most of the
 training state (PD-expert offline data, the dynamic-buffer schedule, the episodes that HGGCallback's pool is
 rebuilt from when a model lacks its HGG state), so these three points are fixed here for ``--algo qtopt``.
+``-i <run>/rl_model_<N>_steps.zip`` also goes on in ``<run>`` instead of a new folder, so that the checkpoints,
+monitor files, evaluations and final model of an interrupted run stay one record (:func:`continue_in_run_folder`).
 
 Only imported once rl-zoo3 (and therefore SB3) is being imported.
 """
@@ -13,18 +15,22 @@ Only imported once rl-zoo3 (and therefore SB3) is being imported.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
+import shutil
 import warnings
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import CheckpointCallback
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 from sb3_qtopt.common.callbacks import SettledCheckpointMixin
-from sb3_qtopt.common.files import CorruptFileError, check_zip_file
+from sb3_qtopt.common.files import CorruptFileError, check_zip_file, write_text_atomic
 
 # Number of checkpoint replay buffers kept per run (the newest ones); 0 keeps them all.
 KEEP_BUFFERS_ENV = "SB3_QTOPT_ZOO_KEEP_BUFFERS"
@@ -33,6 +39,9 @@ DEFAULT_KEEP_BUFFERS = 2
 # ``<prefix>_<N>_steps.zip``, the name SB3's CheckpointCallback gives a model checkpoint.
 _CHECKPOINT_PATTERN = re.compile(r"^(?P<prefix>.+)_(?P<steps>\d+)_steps\.zip$")
 FINAL_BUFFER_NAME = "replay_buffer.pkl"
+# Set to 1 for rl-zoo3's own behaviour: every -i run in a new folder.
+NEW_FOLDER_ENV = "SB3_QTOPT_ZOO_RESUME_NEW_FOLDER"
+MONITOR_SUFFIX = ".monitor.csv"
 
 
 def keep_buffers() -> int:
@@ -64,6 +73,18 @@ def checkpoint_buffer_path(model_path: str | os.PathLike) -> Path:
     if match is None:
         return path.with_name(FINAL_BUFFER_NAME)
     return path.with_name(f"{match['prefix']}_replay_buffer_{match['steps']}_steps.pkl")
+
+
+def checkpoint_record_path(model_path: str | os.PathLike) -> Path:
+    """
+    :param model_path: ``rl_model_<N>_steps.zip``.
+    :return: ``rl_model_record_<N>_steps.json``: how long the run's monitor files were when that checkpoint was taken.
+    """
+    path = Path(model_path)
+    match = _CHECKPOINT_PATTERN.match(path.name)
+    if match is None:
+        raise ValueError(f"{path} is not a --save-freq checkpoint (rl_model_<N>_steps.zip)")
+    return path.with_name(f"{match['prefix']}_record_{match['steps']}_steps.json")
 
 
 def _pickle_looks_complete(path: Path) -> bool:
@@ -152,6 +173,13 @@ class QTOptCheckpointCallback(SettledCheckpointMixin, CheckpointCallback):
         self.keep_buffers = keep_buffers
         self.saved_buffers: list[str] = []
 
+    def _init_callback(self) -> None:
+        super()._init_callback()
+        # A run resumed in its folder (continue_in_run_folder) prunes the buffers of its earlier processes too.
+        pattern = re.compile(rf"^{re.escape(self.name_prefix)}_replay_buffer_(\d+)_steps\.pkl$")
+        found = [(int(m[1]), name) for name in os.listdir(self.save_path) if (m := pattern.match(name))]
+        self.saved_buffers = [os.path.join(self.save_path, name) for _, name in sorted(found)]
+
     def _on_training_start(self) -> None:
         # Due at every multiple of save_freq steps of the run, not of this process: a resumed run (whose
         # checkpoint may have waited for an episode end) keeps the schedule of the uninterrupted one.
@@ -170,10 +198,16 @@ class QTOptCheckpointCallback(SettledCheckpointMixin, CheckpointCallback):
         if getattr(self.model, "replay_buffer", None) is not None:
             buffer_path = self._checkpoint_path("replay_buffer_", extension="pkl")
             self.model.save_replay_buffer(buffer_path)  # type: ignore[attr-defined]
+            if buffer_path in self.saved_buffers:  # written again by a resumed run
+                self.saved_buffers.remove(buffer_path)
             self.saved_buffers.append(buffer_path)
             if self.verbose >= 2:
                 print(f"Saving model replay buffer checkpoint to {buffer_path}")
         model_path = self._checkpoint_path(extension="zip")
+        # Monitor files hold every finished episode (a row is flushed at each episode end): their lengths now are
+        # where a run resumed from this checkpoint continues them.
+        monitors = {name: os.path.getsize(os.path.join(self.save_path, name)) for name in _monitor_files(self.save_path)}
+        write_text_atomic(checkpoint_record_path(model_path), json.dumps({"monitor_bytes": monitors}))
         self.model.save(model_path)
         if self.verbose >= 2:
             print(f"Saving model checkpoint to {model_path}")
@@ -187,6 +221,141 @@ class QTOptCheckpointCallback(SettledCheckpointMixin, CheckpointCallback):
             old = self.saved_buffers.pop(0)
             with contextlib.suppress(FileNotFoundError):
                 os.remove(old)
+
+
+def _monitor_files(folder: str | os.PathLike) -> list[str]:
+    return sorted(name for name in os.listdir(folder) if name.endswith(MONITOR_SUFFIX))
+
+
+class _ResumedRecord:
+    """
+    The record of an interrupted run that a resume in its folder continues: the monitor rows up to the checkpoint,
+    read before rl-zoo3's new ``Monitor`` truncates the files.
+
+    :param folder: The run folder.
+    :param steps: Steps of the checkpoint resumed.
+    :param monitors: Monitor file name -> its content up to the checkpoint.
+    :param exact: Whether the checkpoint said where the monitor files ended (else they are kept whole).
+    """
+
+    def __init__(self, folder: Path, steps: int, monitors: dict[str, str], exact: bool) -> None:
+        self.folder, self.steps, self.monitors, self.exact = folder, steps, monitors, exact
+
+    @classmethod
+    def read(cls, model_path: Path, steps: int) -> _ResumedRecord:
+        folder, monitor_bytes, exact = model_path.parent, None, True
+        with contextlib.suppress(FileNotFoundError, ValueError):
+            monitor_bytes = json.loads(checkpoint_record_path(model_path).read_text())["monitor_bytes"]
+        if monitor_bytes is None:  # a checkpoint of an earlier version: keep the files whole
+            monitor_bytes, exact = {name: None for name in _monitor_files(folder)}, False
+        monitors = {}
+        for name, size in monitor_bytes.items():
+            with contextlib.suppress(FileNotFoundError):
+                monitors[name] = (folder / name).read_bytes()[:size].decode()
+        return cls(folder, steps, monitors, exact)
+
+    def restore_monitors(self, env: VecEnv) -> list[str]:
+        """
+        Put the kept rows back in front of the new monitors' files, and start their clocks at the first run's.
+
+        :param env: The training env (its monitors just rewrote their files).
+        :return: Where each monitor file's earlier rows are.
+        """
+        venv = env
+        while isinstance(venv, VecEnvWrapper):
+            venv = venv.venv
+        placed = []
+        for sub_env in venv.envs if isinstance(venv, DummyVecEnv) else []:
+            monitor = sub_env
+            while not isinstance(monitor, Monitor) and hasattr(monitor, "env"):
+                monitor = monitor.env
+            writer = getattr(monitor, "results_writer", None)
+            name = os.path.basename(writer.file_handler.name) if writer is not None else None
+            if not isinstance(monitor, Monitor) or name not in self.monitors:
+                continue
+            kept = self.monitors.pop(name)
+            with contextlib.suppress(ValueError, IndexError):
+                monitor.t_start = json.loads(kept.splitlines()[0][1:])["t_start"]
+            writer.file_handler.seek(0)
+            writer.file_handler.truncate()
+            writer.file_handler.write(kept)
+            writer.file_handler.flush()
+            placed.append(f"{name} continued")
+        for name, kept in self.monitors.items():  # envs in other processes (SubprocVecEnv): keep the rows aside
+            aside = self.folder / f"{name}.until-{self.steps}"
+            aside.write_text(kept)
+            placed.append(f"{name}: the rows up to step {self.steps} are in {aside.name}")
+        return placed
+
+    def continue_evaluations(self, callbacks: list[Any], num_timesteps: int, n_envs: int) -> list[str]:
+        """
+        Let the run's ``EvalCallback`` continue ``evaluations.npz`` (its rows up to the checkpoint), its best mean
+        reward, and its schedule on the steps of the whole run.
+
+        :param callbacks: rl-zoo3's callbacks.
+        :param num_timesteps: Steps of the loaded model.
+        :param n_envs: Number of training envs.
+        :return: What was continued.
+        """
+        continued = []
+        for callback in callbacks:
+            if not isinstance(callback, EvalCallback):
+                continue
+            callback.n_calls = num_timesteps // n_envs
+            path = Path(f"{callback.log_path}.npz") if callback.log_path is not None else None
+            if path is None or not path.is_file():
+                continue
+            with np.load(path) as data:
+                keep = data["timesteps"] <= self.steps
+                callback.evaluations_timesteps = data["timesteps"][keep].tolist()
+                callback.evaluations_results = data["results"][keep].tolist()
+                callback.evaluations_length = data["ep_lengths"][keep].tolist()
+                if "successes" in data:
+                    callback.evaluations_successes = data["successes"][keep].tolist()
+            if callback.evaluations_results:
+                callback.best_mean_reward = float(max(np.mean(results) for results in callback.evaluations_results))
+            continued.append(f"{path.name} continued ({len(callback.evaluations_timesteps)} evaluations kept)")
+        return continued
+
+
+def continue_in_run_folder(manager: Any) -> None:
+    """
+    ``ExperimentManager.__init__`` for ``-i <run>/rl_model_<N>_steps.zip``: the resumed run writes to ``<run>``,
+    not to a new folder, so that the interrupted run's checkpoints, monitor files, evaluations and final model
+    stay one record. What the killed process wrote after step ``N`` is replaced by what the resumed run writes
+    (the same, when the resume is exact). The first run's ``config.yml``, ``args.yml`` and ``command.txt`` are kept
+    in ``<run>/<env>/before_resume/``. ``-i`` of any other model (e.g. a final ``<env>.zip``) starts a new folder, as
+    in rl-zoo3, as does every ``-i`` with ``SB3_QTOPT_ZOO_RESUME_NEW_FOLDER=1``.
+
+    :param manager: The ``ExperimentManager`` just built.
+    """
+    if not manager.continue_training or os.environ.get(NEW_FOLDER_ENV, "").strip() not in ("", "0"):
+        return
+    model_path = Path(manager.trained_agent)
+    match = _CHECKPOINT_PATTERN.match(model_path.name)
+    if match is None:
+        return
+    folder = model_path.parent
+    manager.save_path = str(folder)
+    manager.params_path = f"{folder}/{manager.env_name}"
+    params = Path(manager.params_path)
+    for name in ("config.yml", "args.yml", "command.txt"):
+        kept = params / "before_resume" / name
+        if (params / name).is_file() and not kept.exists():
+            kept.parent.mkdir(exist_ok=True)
+            shutil.copy2(params / name, kept)
+    manager._sb3_qtopt_resumed_record = _ResumedRecord.read(model_path, int(match["steps"]))
+
+
+def _continue_record(manager: Any, model: BaseAlgorithm, env: VecEnv) -> None:
+    record: _ResumedRecord | None = getattr(manager, "_sb3_qtopt_resumed_record", None)
+    if record is None:
+        return
+    parts = record.restore_monitors(env)
+    parts += record.continue_evaluations(getattr(manager, "callbacks", []), model.num_timesteps, env.num_envs)
+    if not record.exact:
+        parts.append("the monitor files are kept whole (this checkpoint does not say where they ended)")
+    print(f"Continuing the run in {record.folder} from step {record.steps}: {'; '.join(parts) or 'no earlier record'}")
 
 
 def qtopt_checkpoint_callback(callback: CheckpointCallback) -> QTOptCheckpointCallback:
@@ -252,4 +421,5 @@ def load_pretrained_agent(manager: Any, hyperparams: dict[str, Any], env: VecEnv
         raise CorruptFileError(
             f"cannot resume from {model_path}: its replay buffer {exc}.{_fallback_hint(model_path)}"
         ) from exc
+    _continue_record(manager, model, env)
     return model
