@@ -90,6 +90,10 @@ def test_resume_from_checkpoint_with_buffer(tmp_path):
         "rl_model_100_steps.zip",
         "rl_model_200_steps.zip",
         "rl_model_300_steps.zip",
+        # Where the monitor files ended at each checkpoint, for a resume in this folder.
+        "rl_model_record_100_steps.json",
+        "rl_model_record_200_steps.json",
+        "rl_model_record_300_steps.json",
         # The newest two buffers are kept.
         "rl_model_replay_buffer_200_steps.pkl",
         "rl_model_replay_buffer_300_steps.pkl",
@@ -117,8 +121,10 @@ def test_resume_from_checkpoint_with_buffer(tmp_path):
     assert f"Loading replay buffer {first / 'rl_model_replay_buffer_200_steps.pkl'}" in resumed.stdout
     assert "PDExpertCallback: replay buffer already holds 100 offline transitions" in resumed.stdout
     assert "offline pre-training" not in resumed.stdout
-    # The failed attempt already created the next run folder (rl-zoo3 does so before loading).
+    # The run goes on in its folder (rl-zoo3 would start a new one), its monitor rows up to step 200 kept.
     second = tmp_path / resumed.stdout.split("Log path: ", 1)[1].splitlines()[0]
+    assert second == first and sorted(path.name for path in first.parent.iterdir()) == [first.name]
+    assert f"Continuing the run in {first} from step 200: 0.monitor.csv continued" in resumed.stdout
     # -n counts the steps of this run; the step count goes on from the checkpoint's 200.
     assert saved_num_timesteps(second / "PandaPickAndPlace-v3.zip") == 300
     assert (second / "rl_model_300_steps.zip").is_file()
