@@ -3,6 +3,7 @@
 import copy
 import math
 import os
+import re
 import signal
 
 import gymnasium as gym
@@ -457,3 +458,12 @@ def test_actors_ask_ray_without_its_deprecation_warning():
     asker = Asker.remote()
     assert ray.get(asker.ask.remote()) == (False, [])
     ray.kill(asker)
+
+
+def test_progress_lines_of_a_distributed_run(capsys):
+    # Output not a terminal (captured, as in a log file): lines instead of a bar that shows nothing until the end.
+    distributed.learn(reach_model(), 150, n_collectors=1, n_bellman_updaters=0, progress_bar=True, log_interval=None)
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("training:")]
+    assert lines[0] == "training:   0% 0/150 steps", lines
+    # Whole episodes reach the buffer: the run may end a few steps past its total.
+    assert re.fullmatch(r"training: 1\d\d% 1[5-9]\d/150 steps in \d+ s \([\d.]+ steps/s\)", lines[-1]), lines
