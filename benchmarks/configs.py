@@ -460,6 +460,21 @@ def grid(folder: Path | None = None) -> dict[str, Experiment]:
             "FetchReach-v4", 10_000, buffer="her", offline_steps=0, eval_freq=1_000, description="Fetch: online QT-Opt + HER"
         ),
     }
+    # TQC + HER given the shipped recipe's PD-expert data (the same episodes for the same seed): the baseline beside
+    # the recipe in benchmarks/time_to_solve.py.
+    for env_id, shipped, name in (
+        (PICK, "pickplace_v19_action_penalty", "pickplace_tqc_her_pd"),
+        (PUSH, "push_v18_action_penalty", "push_tqc_her_pd"),
+    ):
+        experiments[name] = Experiment(
+            env_id,
+            BUDGET,
+            algo="tqc",
+            buffer="her",
+            offline_steps=experiments[shipped].offline_steps,
+            offline_mode=experiments[shipped].offline_mode,
+            description=f"TQC + HER with {shipped}'s PD-expert data",
+        )
     _check_shared_runs(experiments)
     return experiments
 
