@@ -19,7 +19,8 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_qtopt.common.checks import check_bool, check_float, check_int
-from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize, q_values_of_action_samples
+from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize
+from sb3_qtopt.qtopt.ensemble import QTOptCritic, ensemble_q_values
 from sb3_qtopt.qtopt.normalization import NormalizedExtractor
 from sb3_qtopt.version import __version__
 
@@ -135,9 +136,9 @@ class QTOptPolicy(BasePolicy):
         at their old default, refused otherwise.
     """
 
-    critic: ContinuousCritic
-    critic_target: ContinuousCritic
-    critic_lagged: ContinuousCritic
+    critic: QTOptCritic
+    critic_target: QTOptCritic
+    critic_lagged: QTOptCritic
 
     def __init__(
         self,
@@ -259,16 +260,16 @@ class QTOptPolicy(BasePolicy):
             self.action_penalty = action_penalty
         self.cem_fixed_noise = self._fixed_noise().to(self.cem_fixed_noise.device)
 
-    def make_critic(self) -> ContinuousCritic:
+    def make_critic(self) -> QTOptCritic:
         """
-        Create one Q-network ensemble with its own features extractor.
+        Create one Q-network ensemble with its own features extractor (its heads evaluated in one batched forward).
 
         :return: The critic.
         """
         features_extractor = self.make_features_extractor()
         if self.normalize_observations:
             features_extractor = NormalizedExtractor(self.observation_space, features_extractor)
-        critic = ContinuousCritic(
+        critic = QTOptCritic(
             self.observation_space,
             self.action_space,
             net_arch=self.net_arch,
@@ -339,13 +340,13 @@ class QTOptPolicy(BasePolicy):
         """
         if features is None:
             features = critic.extract_features(obs, critic.features_extractor)
-        # The state features are extracted once, outside the CEM iterations
-        q_nets = [(q_net, features) for q_net in (critic.q_networks if heads else critic.q_networks[:1])]
+        # The state features are extracted once, outside the CEM iterations; the heads are scored together
+        q_nets = critic.q_networks if heads else critic.q_networks[:1]
         device_type = features.device.type
 
         def score(actions: th.Tensor) -> th.Tensor:
             with th.autocast(device_type, dtype=th.bfloat16, enabled=bfloat16):
-                values = th.stack([q_values_of_action_samples(q_net, f, actions) for q_net, f in q_nets]).float()
+                values = ensemble_q_values(q_nets, features, actions).float()
             combined = values.min(dim=0).values if heads == "min" else values.mean(dim=0)
             return combined - action_penalty * actions.square().sum(dim=-1) if action_penalty else combined
 
@@ -426,12 +427,15 @@ class QTOptPolicy(BasePolicy):
         # Each network's estimate averages its heads; the clipped double-Q minimum is taken between the
         # two networks. A minimum over every head of both was measured to drive PickAndPlace values
         # below the -1 / (1 - gamma) floor of the sparse reward.
-        # The target's features are reused from the search instead of being extracted a second time.
-        chosen = next_actions[:, None, :]
-        polyak = th.stack(
-            [q_values_of_action_samples(q_net, target_features, chosen) for q_net in self.critic_target.q_networks], dim=1
-        ).mean(dim=1)
-        lagged = th.cat(self.critic_lagged(next_obs, next_actions), dim=1).mean(dim=1, keepdim=True)
+        # The target's features are reused from the search instead of being extracted a second time, and the
+        # Polyak and lagged heads score the chosen action in one batched forward, each head on its network's features.
+        lagged_features = self.critic_lagged.extract_features(next_obs, self.critic_lagged.features_extractor)
+        polyak_heads, lagged_heads = self.critic_target.q_networks, self.critic_lagged.q_networks
+        features = th.cat(
+            [target_features.expand(len(polyak_heads), -1, -1), lagged_features.expand(len(lagged_heads), -1, -1)]
+        )
+        values = ensemble_q_values([*polyak_heads, *lagged_heads], features, next_actions[:, None, :])
+        polyak, lagged = values[: len(polyak_heads)].mean(dim=0), values[len(polyak_heads) :].mean(dim=0)
         return th.minimum(polyak, lagged)
 
     def set_training_mode(self, mode: bool) -> None:
