@@ -25,7 +25,6 @@ import argparse
 import functools
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -83,17 +82,6 @@ class RoleTimers:
         self._wrapped = []
 
 
-def cpu_model() -> str:
-    """:return: The CPU model named in ``/proc/cpuinfo`` (else what ``platform`` says)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def profile(config: str, steps: int, seed: int = 0, learning_starts: int | None = None) -> dict[str, Any]:
     """
     Train a configuration without its offline data and time each role over ``steps`` env steps after ``learning_starts``.
@@ -109,6 +97,7 @@ def profile(config: str, steps: int, seed: int = 0, learning_starts: int | None 
     import torch as th
     from configs import EXPERIMENTS, TEST_EXPERIMENTS, build
     from stable_baselines3.common.callbacks import BaseCallback
+    from time_to_solve import cpu_model, git_commit
 
     from sb3_qtopt import QTOpt
 
@@ -170,6 +159,7 @@ def profile(config: str, steps: int, seed: int = 0, learning_starts: int | None 
         "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
         "machine": cpu_model(),
         "torch": th.__version__,
+        "git_commit": git_commit(),
     }
 
 
