@@ -165,6 +165,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
     experiment = dataclasses.replace(experiment, **changes)
     tag = f"[{name} seed {seed}]"
     imports_s = wall()
+    progress(spec, f"{tag} starts ({spec['threads']} thread(s), cpus {spec['cpus'] or 'any'}, budget {experiment.budget})")
     model, callbacks = build(experiment, seed)
     rows: list[dict[str, Any]] = []
     marks: dict[str, float] = {"imports_s": imports_s}
@@ -185,7 +186,7 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
         reached = [
             f">= {LEVELS[level]} since {summary[f'env_steps_to_{level}']}"
             for level in LEVELS
-            if summary[f"env_steps_to_{level}"]
+            if summary[f"env_steps_to_{level}"] is not None
         ]
         progress(
             spec,
@@ -198,6 +199,8 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
         # After the PD data and pre-training callbacks (they come first in the list): its first evaluation is step 0.
         def _on_training_start(self) -> None:
             marks["online_start_s"] = wall()
+            if experiment.offline_steps:
+                progress(spec, f"{tag} offline data and pre-training done at {marks['online_start_s']} s")
             self.solved = evaluate(0)
 
         def _on_step(self) -> bool:
@@ -207,7 +210,6 @@ def run_one(spec: dict[str, Any]) -> dict[str, Any]:
                 self.solved = evaluate(self.num_timesteps)
             return not self.solved
 
-    progress(spec, f"{tag} starts ({spec['threads']} thread(s), cpus {spec['cpus'] or 'any'}, budget {experiment.budget})")
     callback = CallbackList([*callbacks, TimeToSolve()])
     online_budget = experiment.budget - experiment.offline_steps
     if experiment.distributed is None:

@@ -111,3 +111,16 @@ def test_profile_roles_add_up_to_the_window(benchmarks):
     assert 0 < result["window_wall_s"] < elapsed
     table = profile_roles.table(result)
     assert all(role in table for role in roles)
+
+
+def test_tqc_baselines_get_the_recipes_expert_data(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import configs
+
+    for baseline, recipe in (
+        ("pickplace_tqc_her_pd", "pickplace_v19_action_penalty"),
+        ("push_tqc_her_pd", "push_v18_action_penalty"),
+    ):
+        tqc, shipped = configs.EXPERIMENTS[baseline], configs.EXPERIMENTS[recipe]
+        assert (tqc.algo, tqc.buffer, tqc.env_id, tqc.budget) == ("tqc", "her", shipped.env_id, shipped.budget)
+        assert (tqc.offline_steps, tqc.offline_mode) == (shipped.offline_steps, shipped.offline_mode) == (30_000, "paper")
