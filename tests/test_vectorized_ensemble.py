@@ -1,8 +1,8 @@
-"""The Q-heads evaluated as one batched ensemble give the numbers of SB3's loop over the Q-network modules.
+"""The Q-heads evaluated as one batched ensemble (``batched_heads=True``) give the numbers of SB3's loop over the modules.
 
-The reference below is the module-loop code the policy used before the ensemble (one ``q_values_of_action_samples``
-or ``q_net(...)`` call per head). Tolerance: float32 rounding (atol 1e-6, rtol 1e-5): a batched product sums in
-another order than one ``nn.Linear`` per head, so the last bit may differ.
+The reference below is the module-loop code of the policy (one ``q_values_of_action_samples`` or ``q_net(...)`` call
+per head). On the CPUs tested the values and gradients are bit for bit equal; the tolerance is float32 rounding (atol
+1e-6, rtol 1e-5) because a batched product may sum in another order than one ``nn.Linear`` per head elsewhere.
 """
 
 import copy
@@ -59,7 +59,7 @@ def trained() -> tuple[QTOpt, object]:
         batch_size=64,
         tau=0.05,
         lagged_target_interval=10_000,
-        policy_kwargs=dict(net_arch=[32, 32], n_critics=3, normalize_observations=True),
+        policy_kwargs=dict(net_arch=[32, 32], n_critics=3, normalize_observations=True, batched_heads=True),
         seed=0,
     )
     model.learn(300)
@@ -67,11 +67,15 @@ def trained() -> tuple[QTOpt, object]:
     return model, batch
 
 
-def test_critics_are_the_batched_ensemble(trained):
+def test_critics_are_the_batched_ensemble(trained, tmp_path):
     model, _ = trained
     for name in ("critic", "critic_target", "critic_lagged"):
         critic = getattr(model.policy, name)
-        assert isinstance(critic, QTOptCritic) and stackable(critic.q_networks)
+        assert isinstance(critic, QTOptCritic) and critic.batched_heads and stackable(critic.q_networks)
+    # an option, off by default, kept by save/load
+    assert not QTOpt("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8])).policy.critic.batched_heads
+    model.save(tmp_path / "model")
+    assert QTOpt.load(tmp_path / "model").policy.critic_lagged.batched_heads
     # the parameter layout (and so saved models' and weight snapshots' state-dict keys) is SB3's
     assert "qf2.4.weight" in model.policy.critic.state_dict()
     target, lagged = model.policy.critic_target.state_dict(), model.policy.critic_lagged.state_dict()

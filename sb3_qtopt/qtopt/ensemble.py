@@ -1,6 +1,7 @@
 """Q-networks of an ensemble evaluated together: one batched matrix product per hidden layer for all heads."""
 
 from collections.abc import Sequence
+from typing import Any
 
 import torch as th
 from stable_baselines3.common.policies import ContinuousCritic
@@ -72,7 +73,9 @@ def _rest(layers: list[Layer], hidden: th.Tensor) -> th.Tensor:
     return hidden
 
 
-def ensemble_q_values(q_nets: Sequence[nn.Sequential], features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+def ensemble_q_values(
+    q_nets: Sequence[nn.Sequential], features: th.Tensor, actions: th.Tensor, batched: bool = True
+) -> th.Tensor:
     """
     Q-values of every head for many actions per state, all heads in one batched product per hidden layer.
 
@@ -82,9 +85,10 @@ def ensemble_q_values(q_nets: Sequence[nn.Sequential], features: th.Tensor, acti
     :param q_nets: The Q-networks (``nn.Sequential`` whose first module is the ``nn.Linear`` on ``[features, action]``).
     :param features: State features, ``(batch, features_dim)`` for all heads or ``(heads, batch, features_dim)``.
     :param actions: Candidate actions ``(batch, n, action_dim)``.
+    :param batched: ``False``: one head at a time, as :func:`~sb3_qtopt.qtopt.cem.q_values_of_action_samples` does.
     :return: Q-values ``(heads, batch, n)``.
     """
-    if not stackable(q_nets):
+    if not batched or not stackable(q_nets):
         per_head = features.unbind(0) if features.dim() == 3 else [features] * len(q_nets)
         return th.stack([q_values_of_action_samples(q_net, f, actions) for q_net, f in zip(q_nets, per_head, strict=True)])
     n_heads, (batch_size, n_actions, action_dim) = len(q_nets), actions.shape
@@ -117,15 +121,21 @@ def ensemble_forward(q_nets: Sequence[nn.Sequential], inputs: th.Tensor) -> th.T
 
 class QTOptCritic(ContinuousCritic):
     """
-    SB3's ``ContinuousCritic`` (same modules and state-dict keys, ``qf0``, ``qf1``, ...) whose ``forward`` evaluates
+    SB3's ``ContinuousCritic`` (same modules and state-dict keys, ``qf0``, ``qf1``, ...) whose ``forward`` can evaluate
     all Q-networks in one batched product per hidden layer. Values and gradients are those of SB3's loop over the
     modules (bit for bit where the batched products round as the per-head ones do, as on the CPUs tested).
 
-    Parameters are those of ``ContinuousCritic``.
+    :param args: Positional arguments of ``ContinuousCritic``.
+    :param batched_heads: Evaluate the heads together (``False``: SB3's loop over the modules).
+    :param kwargs: Keyword arguments of ``ContinuousCritic``.
     """
 
+    def __init__(self, *args: Any, batched_heads: bool = True, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.batched_heads = batched_heads
+
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
-        if not stackable(self.q_networks):
+        if not self.batched_heads or not stackable(self.q_networks):
             return super().forward(obs, actions)
         with th.set_grad_enabled(not self.share_features_extractor):
             features = self.extract_features(obs, self.features_extractor)

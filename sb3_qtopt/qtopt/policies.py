@@ -19,7 +19,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_qtopt.common.checks import check_bool, check_float, check_int
-from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize
+from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize, q_values_of_action_samples
 from sb3_qtopt.qtopt.ensemble import QTOptCritic, ensemble_q_values
 from sb3_qtopt.qtopt.normalization import NormalizedExtractor
 from sb3_qtopt.version import __version__
@@ -132,6 +132,9 @@ class QTOptPolicy(BasePolicy):
         std, clipped to ``[-5, 5]``, as the HER reference code does.
     :param action_penalty: The acting CEM maximises ``Q(s, a) - action_penalty * |a|^2``, so that of near-equal
         actions the gentler one is taken (0: the plain argmax); the Bellman targets keep the plain one.
+    :param batched_heads: Evaluate the Q-heads of a critic, and the Polyak and lagged heads that score the target action,
+        in one batched product per hidden layer instead of one module at a time (the same values and gradients). Off
+        by default: on a CPU it is slower than the module loop (docs/lab/speed.md).
     :param removed_options: Options of older versions (``REMOVED_OPTIONS``), which their saved models may hold: ignored
         at their old default, refused otherwise.
     """
@@ -165,6 +168,7 @@ class QTOptPolicy(BasePolicy):
         action_heads: str = "first",
         normalize_observations: bool = False,
         action_penalty: float = 0.0,
+        batched_heads: bool = False,
         **removed_options: Any,
     ):
         check_removed_options(removed_options)
@@ -197,6 +201,7 @@ class QTOptPolicy(BasePolicy):
         self.action_heads = action_heads
         self.normalize_observations = check_bool("normalize_observations", normalize_observations)
         self.action_penalty = check_float("action_penalty", action_penalty, low=0.0)
+        self.batched_heads = check_bool("batched_heads", batched_heads)
         # Multi-dimensional boxes are searched flat, as SB3's critics and buffers store them.
         self.action_dim = int(np.prod(action_space.shape))
         self._build(lr_schedule)
@@ -262,7 +267,7 @@ class QTOptPolicy(BasePolicy):
 
     def make_critic(self) -> QTOptCritic:
         """
-        Create one Q-network ensemble with its own features extractor (its heads evaluated in one batched forward).
+        Create one Q-network ensemble with its own features extractor.
 
         :return: The critic.
         """
@@ -280,6 +285,7 @@ class QTOptPolicy(BasePolicy):
             n_critics=self.n_critics,
             # No actor trains the features: the critic loss must reach the extractor.
             share_features_extractor=False,
+            batched_heads=self.batched_heads,
         )
         return critic.to(self.device)
 
@@ -303,6 +309,7 @@ class QTOptPolicy(BasePolicy):
                 action_heads=self.action_heads,
                 action_penalty=self.action_penalty,
                 normalize_observations=self.normalize_observations,
+                batched_heads=self.batched_heads,
                 lr_schedule=self._dummy_schedule,  # not needed to load the policy alone
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
@@ -340,13 +347,13 @@ class QTOptPolicy(BasePolicy):
         """
         if features is None:
             features = critic.extract_features(obs, critic.features_extractor)
-        # The state features are extracted once, outside the CEM iterations; the heads are scored together
+        # The state features are extracted once, outside the CEM iterations
         q_nets = critic.q_networks if heads else critic.q_networks[:1]
         device_type = features.device.type
 
         def score(actions: th.Tensor) -> th.Tensor:
             with th.autocast(device_type, dtype=th.bfloat16, enabled=bfloat16):
-                values = ensemble_q_values(q_nets, features, actions).float()
+                values = ensemble_q_values(q_nets, features, actions, batched=self.batched_heads).float()
             combined = values.min(dim=0).values if heads == "min" else values.mean(dim=0)
             return combined - action_penalty * actions.square().sum(dim=-1) if action_penalty else combined
 
@@ -427,8 +434,16 @@ class QTOptPolicy(BasePolicy):
         # Each network's estimate averages its heads; the clipped double-Q minimum is taken between the
         # two networks. A minimum over every head of both was measured to drive PickAndPlace values
         # below the -1 / (1 - gamma) floor of the sparse reward.
-        # The target's features are reused from the search instead of being extracted a second time, and the
-        # Polyak and lagged heads score the chosen action in one batched forward, each head on its network's features.
+        # The target's features are reused from the search instead of being extracted a second time.
+        if not self.batched_heads:
+            chosen = next_actions[:, None, :]
+            polyak = th.stack(
+                [q_values_of_action_samples(q_net, target_features, chosen) for q_net in self.critic_target.q_networks],
+                dim=1,
+            ).mean(dim=1)
+            lagged = th.cat(self.critic_lagged(next_obs, next_actions), dim=1).mean(dim=1, keepdim=True)
+            return th.minimum(polyak, lagged)
+        # Batched: the Polyak and lagged heads score the chosen action together, each head on its network's features
         lagged_features = self.critic_lagged.extract_features(next_obs, self.critic_lagged.features_extractor)
         polyak_heads, lagged_heads = self.critic_target.q_networks, self.critic_lagged.q_networks
         features = th.cat(
