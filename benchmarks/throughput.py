@@ -54,7 +54,9 @@ def timed_learn(model: BaseAlgorithm, steps: int, learning_starts: int) -> float
     return (steps - 1) / (time.perf_counter() - timer.start_time)
 
 
-def training_steps_per_second(algo: type, env_id: str, steps: int, learning_starts: int, **kwargs) -> float:
+def training_steps_per_second(
+    algo: type, env_id: str, steps: int, learning_starts: int, policy_kwargs: dict | None = None, **kwargs
+) -> float:
     env = gym.make(env_id)
     model = algo(
         "MultiInputPolicy",
@@ -64,7 +66,7 @@ def training_steps_per_second(algo: type, env_id: str, steps: int, learning_star
         learning_starts=learning_starts,
         train_freq=1,
         gradient_steps=1,
-        policy_kwargs=dict(net_arch=[256, 256]),
+        policy_kwargs=dict(net_arch=[256, 256], **(policy_kwargs or {})),
         seed=0,
         **kwargs,
     )
@@ -102,6 +104,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000, help="timed training steps per algorithm")
     parser.add_argument("--learning-starts", type=int, default=500)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--qtopt-policy-kwargs",
+        type=json.loads,
+        default=None,
+        help="extra QTOpt policy_kwargs as JSON, e.g. '{\"batched_heads\": true}'",
+    )
     parser.add_argument("--configs", nargs="+", help="time these benchmark configurations instead of QTOpt vs TQC")
     parser.add_argument(
         "--out", type=Path, default=None, help="results file stem (default results/throughput, results/throughput_configs)"
@@ -114,7 +122,7 @@ def main() -> None:
         return
 
     rows = []
-    qtopt_sps = training_steps_per_second(QTOpt, args.env, args.steps, args.learning_starts)
+    qtopt_sps = training_steps_per_second(QTOpt, args.env, args.steps, args.learning_starts, args.qtopt_policy_kwargs)
     tqc_sps = training_steps_per_second(TQC, args.env, args.steps, args.learning_starts)
     rows.append({"metric": "QTOpt env-steps/s (training)", "value": round(qtopt_sps, 2)})
     rows.append({"metric": "TQC env-steps/s (training)", "value": round(tqc_sps, 2)})
@@ -131,6 +139,7 @@ def main() -> None:
         "env": args.env,
         "steps": args.steps,
         "threads": args.threads,
+        "qtopt_policy_kwargs": args.qtopt_policy_kwargs,
         "torch": th.__version__,
         "machine": platform.processor() or platform.machine(),
         "numpy": np.__version__,
