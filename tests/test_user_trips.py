@@ -30,11 +30,13 @@ def run_python(code: str, timeout: float = 300, **env: str) -> str:
 
 # ------------------------------------------------------------------------------------------- progress in log files
 def test_learn_progress_reaches_a_log_file_while_it_runs():
+    # Long enough (a few seconds on an idle 2-core machine) for several 0.3 s progress lines before the end.
+    STEPS = 3000
     code = (
         "from sb3_qtopt import QTOpt\n"
         "model = QTOpt('MlpPolicy', 'Pendulum-v1', learning_starts=150, buffer_size=1000, batch_size=32,"
         " policy_kwargs={'net_arch': [32, 32]})\n"
-        "model.learn(300, progress_bar=True)\n"
+        f"model.learn({STEPS}, progress_bar=True)\n"
     )
     process = subprocess.Popen(
         [sys.executable, "-c", code],
@@ -47,13 +49,13 @@ def test_learn_progress_reaches_a_log_file_while_it_runs():
     lines = []
     for line in process.stdout:  # a pipe, as a log file: not a terminal
         lines.append(line.rstrip())
-        match = re.match(r"training: +\d+% (\d+)/300 steps, [\d.]+ steps/s, .* elapsed", line)
+        match = re.match(rf"training: +\d+% (\d+)/{STEPS} steps, [\d.]+ steps/s, .* elapsed", line)
         if match and process.poll() is None:
             seen_while_running.append(int(match.group(1)))
     assert process.wait(timeout=300) == 0, "\n".join(lines)
     assert len(seen_while_running) >= 2, lines
-    assert seen_while_running == sorted(seen_while_running) and 0 < seen_while_running[0] < 300
-    assert lines[-1].startswith("training: 100% 300/300 steps in "), lines
+    assert seen_while_running == sorted(seen_while_running) and 0 < seen_while_running[0] < STEPS
+    assert lines[-1].startswith(f"training: 100% {STEPS}/{STEPS} steps in "), lines
 
 
 def test_progress_lines_instead_of_a_bar_when_output_is_not_a_terminal(capsys):
