@@ -382,6 +382,13 @@ def grid(folder: Path | None = None) -> dict[str, Experiment]:
         ),
         # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
         "pickplace_v19_300k": recipe(ZOO_FILE, PICK, 2 * BUDGET, "v19 recipe run to 300k env steps"),
+        # Time to solve: the zoo recipe with half the gradient steps (one every second env step), so that the learning
+        # side (target CEM + gradient step, ~70% of a run's time) costs half per env step.
+        "pickplace_recipe_utd05": with_levers(
+            recipe(ZOO_FILE, PICK, BUDGET, ""),
+            "the zoo recipe with one gradient step every second env step",
+            dict(train_freq=2),
+        ),
         # v13's recipe on Push, against v3's.
         "push_v13_target_cem": relabelled(
             PUSH, BUDGET, V13_LEVERS, "Push, v8 acting search + v13's wider target search (32 x 4 x 2)"

@@ -14,8 +14,8 @@ RETIRE_SCAN_ROWS = 4096
 
 class EnergyDynamicBuffer(HerHggReplayBuffer):
     """
-    :class:`HerHggReplayBuffer` (HER, optional HGG, offline markers) with Energy-Based Prioritisation
-    (EBP, Zhao & Tresp, 2018) and the dynamic buffer of the paper (Fig. 4).
+    :class:`HerHggReplayBuffer` (HER, offline markers; HGG goals come from :class:`~sb3_qtopt.hgg.HGGCallback`) with EBP
+    (Energy-Based Prioritisation, Zhao & Tresp, 2018) and the dynamic buffer of the paper (Fig. 4).
 
     EBP: when an episode finishes, the energy of its achieved-goal trajectory
     (:func:`sb3_qtopt.buffers.energy.trajectory_energy`) becomes its priority. A batch element drawn
@@ -58,7 +58,7 @@ class EnergyDynamicBuffer(HerHggReplayBuffer):
     :param dynamic: Retire offline data as online data arrives (dynamic buffer); False keeps it (normal buffer).
     :param offline_decay_steps: Online transitions after which all offline data is retired (``None``: as many as offline).
     :param offline_sample_ratio: Share of each batch taken from offline data (``None``: in proportion to what is stored).
-    :param kwargs: Further arguments of :class:`HerHggReplayBuffer` (HER and HGG settings, device, n_envs, ...).
+    :param kwargs: Further arguments of :class:`HerHggReplayBuffer` (HER settings, device, n_envs, ...).
     """
 
     #: ``trajectory_energies`` (float64) and ``retired`` (bool), for the memory estimate made before allocation.
