@@ -29,6 +29,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 import zoo_plugin
 from sb3_qtopt import HGGCallback, HGGGoalWrapper, OfflinePretrainCallback, PDExpertCallback, QTOpt
 from sb3_qtopt.buffers import EnergyDynamicBuffer, HerHggReplayBuffer
+from zoo_plugin.recipes import ZOO_KEYS
 from zoo_plugin.registration import HerBufferName, eval_namespace, merge_kwargs_value
 from zoo_plugin.sampler import (
     HGG_PARAMS,
@@ -634,21 +635,6 @@ def test_trial_id_puts_hgg_values_into_callback(tmp_path):
 def yml_entries(name: str = "qtopt.yml") -> dict:
     with open(zoo_plugin.hyperparams_file(name)) as file:
         return yaml.safe_load(file)  # as rl-zoo3 reads it (anchors and merges resolved)
-
-
-# Keys that rl-zoo3 takes out before the rest goes to the model's constructor.
-ZOO_KEYS = {
-    "n_timesteps",
-    "n_envs",
-    "policy",
-    "env_wrapper",
-    "vec_env_wrapper",
-    "callback",
-    "normalize",
-    "frame_stack",
-    "env_kwargs",
-    "monitor_kwargs",
-}
 
 
 def _class_names(spec) -> list[str]:
