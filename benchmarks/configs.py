@@ -377,11 +377,11 @@ def grid(folder: Path | None = None) -> dict[str, Experiment]:
             PICK, V5_LEVERS, "v5 with 2 gradient steps per env step, distributed (1 collector + 1 updater)"
         ),
         # The zoo's PandaPickAndPlace-v3 entry (v19: v5 acting on Q(s, a) - 0.2 |a|^2, Push's recipe).
-        "pickplace_v19_action_penalty": recipe(
-            ZOO_FILE, PICK, BUDGET, "v5 acting on Q(s, a) - 0.2 |a|^2", same_run_as="pickplace_v19_300k"
+        "pickplace_recipe": recipe(
+            ZOO_FILE, PICK, BUDGET, "v5 acting on Q(s, a) - 0.2 |a|^2", same_run_as="pickplace_recipe_300k"
         ),
         # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
-        "pickplace_v19_300k": recipe(ZOO_FILE, PICK, 2 * BUDGET, "v19 recipe run to 300k env steps"),
+        "pickplace_recipe_300k": recipe(ZOO_FILE, PICK, 2 * BUDGET, "v19 recipe run to 300k env steps"),
         # Time to solve: the zoo recipe with half the gradient steps (one every second env step), so that the learning
         # side (target CEM + gradient step, ~70% of a run's time) costs half per env step.
         "pickplace_recipe_utd05": with_levers(
@@ -411,17 +411,17 @@ def grid(folder: Path | None = None) -> dict[str, Experiment]:
             "Push, v5 + learning rate decayed linearly from 1e-3 to 1e-4",
         ),
         # The zoo's PandaPush-v3 entry (v18: v5 acting on Q(s, a) - 0.2 |a|^2, gentler pushes).
-        "push_v18_action_penalty": recipe(
-            ZOO_FILE, PUSH, BUDGET, "Push, v5 acting on Q(s, a) - 0.2 |a|^2 (gentler pushes)", same_run_as="push_v18_300k"
+        "push_recipe": recipe(
+            ZOO_FILE, PUSH, BUDGET, "Push, v5 acting on Q(s, a) - 0.2 |a|^2 (gentler pushes)", same_run_as="push_recipe_300k"
         ),
         # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
-        "push_v18_300k": recipe(ZOO_FILE, PUSH, 2 * BUDGET, "Push, v18 recipe run to 300k env steps"),
+        "push_recipe_300k": recipe(ZOO_FILE, PUSH, 2 * BUDGET, "Push, v18 recipe run to 300k env steps"),
         "push_v6_utd2_distributed": utd2_distributed(
             PUSH, V3_LEVERS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
         ),
         "push_v3_relabel_mean_heads": relabelled(PUSH, BUDGET, V3_LEVERS, "Push with the v3 recipe"),
         # The v3 recipe through distributed.learn, against its synchronous runs above.
-        "pickplace_v3_distributed": relabelled(
+        "pickplace_distributed": relabelled(
             PICK,
             BUDGET,
             V3_LEVERS,
@@ -470,8 +470,8 @@ def grid(folder: Path | None = None) -> dict[str, Experiment]:
     # TQC + HER given the shipped recipe's PD-expert data (the same episodes for the same seed): the baseline beside
     # the recipe in benchmarks/time_to_solve.py.
     for env_id, shipped, name in (
-        (PICK, "pickplace_v19_action_penalty", "pickplace_tqc_her_pd"),
-        (PUSH, "push_v18_action_penalty", "push_tqc_her_pd"),
+        (PICK, "pickplace_recipe", "pickplace_tqc_her_pd"),
+        (PUSH, "push_recipe", "push_tqc_her_pd"),
     ):
         experiments[name] = Experiment(
             env_id,

@@ -18,7 +18,7 @@ The profile goes to ``results/profile_<config>.json`` and a table is printed.
 
 Examples::
 
-    python benchmarks/profile_roles.py --config pickplace_v19_action_penalty --steps 2000
+    python benchmarks/profile_roles.py --config pickplace_recipe --steps 2000
 """
 
 import argparse
@@ -182,7 +182,7 @@ def table(result: dict[str, Any]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--config", default="pickplace_v19_action_penalty")
+    parser.add_argument("--config", default="pickplace_recipe")
     parser.add_argument("--steps", type=int, default=2000, help="env steps in the timed window")
     parser.add_argument("--learning-starts", type=int, help="steps before the window (default: the config's)")
     parser.add_argument("--seed", type=int, default=0)

@@ -24,15 +24,15 @@ RESULTS = Path(__file__).parent / "results"
 GROUPS = {
     # The Results page (docs/results.md): the shipped recipes, the paper's method and TQC + HER.
     "results_pickplace": [
-        "pickplace_v19_action_penalty",
+        "pickplace_recipe",
         "pickplace_full_her",
         "pickplace_normal_her",
         "pickplace_full_hgg",
         "pickplace_tqc_her",
     ],
-    "results_push": ["push_v18_action_penalty", "push_full_her", "push_tqc_her"],
+    "results_push": ["push_recipe", "push_full_her", "push_tqc_her"],
     "headline_pickplace": [
-        "pickplace_v19_action_penalty",
+        "pickplace_recipe",
         "pickplace_full_her",
         "pickplace_full_hgg",
         "pickplace_full_hgg_v0_unscaled_value",
@@ -44,7 +44,7 @@ GROUPS = {
     ],
     "headline_push": [
         "push_full_her",
-        "push_v18_action_penalty",
+        "push_recipe",
         "push_v5_obs_norm",
         "push_v3_relabel_mean_heads",
         "push_tqc_her",
@@ -73,7 +73,7 @@ GROUPS = {
         "pickplace_v13_target_cem",
         "pickplace_v14_obs_norm_acting_cem",
         "pickplace_v15_obs_norm_utd2",
-        "pickplace_v19_action_penalty",
+        "pickplace_recipe",
     ],
     # Issue 16: gymnasium-robotics Fetch tasks, the paper's full method against TQC + HER.
     "headline_fetch_pickplace": ["fetch_pickplace_full_her", "fetch_pickplace_full_hgg", "fetch_pickplace_tqc_her"],
@@ -86,13 +86,13 @@ GROUPS = {
         "push_v13_target_cem",
         "push_v16_gamma098",
         "push_v17_lr_decay",
-        "push_v18_action_penalty",
+        "push_recipe",
         "push_tqc_her",
     ],
-    "pickplace_300k": ["pickplace_v19_300k", "pickplace_v5_300k", "pickplace_v3_300k", "pickplace_normal_her"],
-    "push_300k": ["push_v18_300k", "push_v5_obs_norm"],
+    "pickplace_300k": ["pickplace_recipe_300k", "pickplace_v5_300k", "pickplace_v3_300k", "pickplace_normal_her"],
+    "push_300k": ["push_recipe_300k", "push_v5_obs_norm"],
     # Issue 12: the same recipe through distributed.learn (1 collector + 1 updater) and through model.learn.
-    "pickplace_distributed": ["pickplace_v3_distributed", "pickplace_v3_relabel_mean_heads"],
+    "pickplace_distributed": ["pickplace_distributed", "pickplace_v3_relabel_mean_heads"],
     "fig8": ["fig8_30k", "fig8_10k"],
     # HGG before and after its value term was put in distance units (hgg_value_in_distance_units).
     "hgg_value_scale": [
@@ -134,7 +134,7 @@ ABLATIONS = [
     ("v3 + learning rate 1e-3 -> 1e-4 linearly", "pickplace_v4_lr_decay", "pickplace_v3_relabel_mean_heads"),
     ("v3 + observation/goal normalisation", "pickplace_v5_obs_norm", "pickplace_v3_relabel_mean_heads"),
     ("v5 against v8, the zoo's entry before it", "pickplace_v5_obs_norm", "pickplace_v8_acting_cem"),
-    ("v3 + 2 gradient steps per env step (both distributed)", "pickplace_v6_utd2_distributed", "pickplace_v3_distributed"),
+    ("v3 + 2 gradient steps per env step (both distributed)", "pickplace_v6_utd2_distributed", "pickplace_distributed"),
     ("v3 + half of each batch offline (symmetric sampling)", "pickplace_v7_symmetric", "pickplace_v3_relabel_mean_heads"),
     ("v3 acting with a wider CEM (256 x 10 x 3)", "pickplace_v8_acting_cem", "pickplace_v3_relabel_mean_heads"),
     ("v8 + 3-step returns", "pickplace_v9_n_step3", "pickplace_v8_acting_cem"),
@@ -142,14 +142,14 @@ ABLATIONS = [
     ("v8 + a wider target search (32 x 4 x 2)", "pickplace_v13_target_cem", "pickplace_v8_acting_cem"),
     ("v5 acting with v8's wider CEM (256 x 10 x 3)", "pickplace_v14_obs_norm_acting_cem", "pickplace_v5_obs_norm"),
     ("v5 + 2 gradient steps per env step (distributed)", "pickplace_v15_obs_norm_utd2", "pickplace_v5_obs_norm"),
-    ("v5 acting on Q - 0.2 ‖a‖²", "pickplace_v19_action_penalty", "pickplace_v5_obs_norm"),
+    ("v5 acting on Q - 0.2 ‖a‖²", "pickplace_recipe", "pickplace_v5_obs_norm"),
     ("Push: v3 recipe against the paper's recipe", "push_v3_relabel_mean_heads", "push_full_her"),
     ("Push: v3 + observation/goal normalisation", "push_v5_obs_norm", "push_v3_relabel_mean_heads"),
     ("Push: v3 + 2 gradient steps per env step (distributed)", "push_v6_utd2_distributed", "push_v3_relabel_mean_heads"),
     ("Push: v13 recipe (v8 acting + 32 x 4 x 2 targets)", "push_v13_target_cem", "push_v3_relabel_mean_heads"),
     ("Push: v5 with gamma 0.98", "push_v16_gamma098", "push_v5_obs_norm"),
     ("Push: v5 + learning rate 1e-3 -> 1e-4 linearly", "push_v17_lr_decay", "push_v5_obs_norm"),
-    ("Push: v5 acting on Q - 0.2 ‖a‖²", "push_v18_action_penalty", "push_v5_obs_norm"),
+    ("Push: v5 acting on Q - 0.2 ‖a‖²", "push_recipe", "push_v5_obs_norm"),
 ]
 # Success rate the brief asks the headline runs to reach.
 TARGET_SUCCESS = 0.8

@@ -16,7 +16,7 @@ appended to ``--out``; progress lines go to the terminal and to ``--log``.
 Examples::
 
     python benchmarks/time_to_solve.py --smoke
-    python benchmarks/time_to_solve.py --configs pickplace_v19_action_penalty pickplace_tqc_her_pd --seeds 0 1 2
+    python benchmarks/time_to_solve.py --configs pickplace_recipe pickplace_tqc_her_pd --seeds 0 1 2
 """
 
 import argparse
@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 RESULTS = Path(__file__).parent / "results"
-DEFAULT_CONFIGS = ["pickplace_v19_action_penalty", "pickplace_tqc_her_pd"]
+DEFAULT_CONFIGS = ["pickplace_recipe", "pickplace_tqc_her_pd"]
 SMOKE_CONFIGS = ["test_tiny_reach", "test_tiny_reach_tqc"]
 LEVELS = {"095": 0.95, "08": 0.8}
 CONSECUTIVE = 3

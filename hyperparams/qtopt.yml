@@ -92,20 +92,17 @@ PandaSlide-v3: &her-defaults
         c: 3.0
         lipschitz: 5.0
 
-# Issue 13's v18 recipe, also PandaPickAndPlace-v3's below (v19): v5 (PD data in a normal buffer, relabel_dones, the critics'
-# inputs normalised by their running mean/std, acting on the mean of the Q-heads, offline pre-training, bounded fast
-# targets) with the acting CEM maximising Q(s, a) - 0.2 |a|^2 (action_penalty=0.2: of near-equal actions the gentler
-# one, against shoves that send the cube off the table). benchmarks/configs.py builds "push_v18_action_penalty" from
-# this entry (its budget and capacity are the benchmark's: 150k env steps); n_timesteps counts online steps only.
-# success: 0.96 / 0.96 / 0.98 / 0.96 at 150k env steps (seeds 0 / 1 / 2 / 3, 50 test episodes; mean 0.965), mean of
-#   the last three evaluations 0.96 / 0.953 / 0.96 / 0.96, first evaluation >= 0.8 at 50k / 40k / 55k / 45k env steps,
-#   2544 / 2333 / 2276 / 2949 s per run on one core of a 2-core AMD EPYC beside another run (2026-12-20; seed 3 is
-#   push_v18_300k cut at 150k; run on to 300k, n_timesteps 2.7e5: 0.98, from 205k on 0.99 on average, 6250 s):
-#   python benchmarks/run.py --configs push_v18_action_penalty --seeds 0 1 2 --jobs 2
-# Against v5 (the previous entry, the same without the penalty; 0.88 / 0.86 / 0.90): +0.08 at 150k (Welch p 0.009),
-#   last three +0.07 (p 0.06), mean of the evaluations from 75k on 0.93 against 0.85 (p 0.006). The penalty was
-#   chosen on v5's trained models (held-out episodes).
-#   The paper's method (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84.
+# The object-task recipe, shared by PandaPush-v3 and PandaPickAndPlace-v3: PD-expert data in a normal HER buffer with
+# relabelled terminal successes (relabel_dones), the critics' inputs normalised by their running mean/std, acting on
+# the mean of the Q-heads, offline pre-training, bounded fast targets, and an acting CEM that maximises
+# Q(s, a) - 0.2 |a|^2 (action_penalty=0.2: of near-equal actions the gentler one, against shoves that send the cube
+# off the table). benchmarks/configs.py builds "push_recipe" from this entry (150k env steps, the benchmark's budget);
+# n_timesteps counts online steps only (30k offline + 120k online).
+# Success at 150k env steps, 50 test episodes: 0.96 / 0.96 / 0.98 / 0.96 (seeds 0-3), mean of the last three
+#   evaluations 0.958; first evaluation >= 0.8 at 40k-55k env steps; 2276-2949 s per run
+#   on one CPU core beside another run. Without the action penalty 0.88 / 0.86 / 0.90; the paper's method
+#   (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84.
+#   Reproduce: python benchmarks/run.py --configs push_recipe --seeds 0 1 2 --jobs 2 (docs/results.md)
 PandaPush-v3: &panda-object-recipe
   <<: *her-defaults
   n_timesteps: !!float 1.2e5
@@ -130,18 +127,12 @@ PandaPush-v3: &panda-object-recipe
     - sb3_qtopt.OfflinePretrainCallback:
         gradient_steps: 5000
 
-# Issue 13's v19: the PandaPush-v3 recipe above (v5 + action_penalty=0.2) on PickAndPlace. benchmarks/configs.py
-# builds "pickplace_v19_action_penalty" from this entry (150k env steps, the benchmark's budget); n_timesteps counts
-# online steps only (30k offline + 120k online).
-# success: 1.00 / 0.96 / 0.98 / 1.00 at 150k env steps (seeds 0 / 1 / 2 / 3, 50 test episodes; mean 0.985), mean of
-#   the last three evaluations 0.973 / 0.967 / 0.94 / 0.98 (mean 0.965), first evaluation >= 0.8 at 60k / 45k / 50k /
-#   50k env steps, 3203 / 3154 / 2672 / 3027 s per run on one core of a 2-core AMD EPYC beside one or two other runs
-#   (2026-12-20; seed 3 is pickplace_v19_300k cut at 150k; run on to 300k: 0.98, from 205k on 0.99 on average, 6377 s):
-#   python benchmarks/run.py --configs pickplace_v19_action_penalty --seeds 0 1 2 --jobs 2
-# Against v5 (the previous entry, the same without the penalty; 4 seeds 0.94 / 0.96 / 0.94 / 0.88): +0.06 at 150k
-#   (Welch p 0.04), last three +0.03 (p 0.06), mean of the evaluations from 75k on 0.945 against 0.916 (p 0.002). The
-#   paper's method (hyperparams/qtopt_paper.yml: dynamic buffer + EBP): 0.76 / 0.88 / 0.82. README "Towards
-#   near-perfect success" has the rest.
+# The PandaPush-v3 recipe above. benchmarks/configs.py builds "pickplace_recipe" from this entry.
+# Success at 150k env steps, 50 test episodes: 1.00 / 0.96 / 0.98 / 1.00 (seeds 0-3), mean of the last three
+#   evaluations 0.965; first evaluation >= 0.8 at 45k-60k env steps; 2672-3203 s per run
+#   on one CPU core beside another run. Without the action penalty 0.94 / 0.96 / 0.94 / 0.88; the paper's method
+#   (hyperparams/qtopt_paper.yml) 0.76 / 0.88 / 0.82.
+#   Reproduce: python benchmarks/run.py --configs pickplace_recipe --seeds 0 1 2 --jobs 2 (docs/results.md)
 PandaPickAndPlace-v3:
   <<: *panda-object-recipe
 

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
 
 # Tokens of the experiment record that user pages must not carry: issue numbers, config version names (a bare v5,
-# not an env id such as PandaReach-v3 nor a configuration name such as pickplace_v19_action_penalty), machine letters
+# not an env id such as PandaReach-v3 nor a configuration name such as pickplace_recipe), machine letters
 # and dates.
 LAB_TOKENS = {
     "issue number": re.compile(r"\bissues? \d+", re.IGNORECASE),
@@ -119,6 +119,6 @@ def test_long_pages_have_a_table_of_contents():
 def test_lab_token_patterns():
     # The patterns catch the record's tokens and leave env ids, configuration names and versions alone.
     caught = ["issue 13", "the v19 recipe", "(v5)", "machine E", "2026-12-18"]
-    passed = ["PandaReach-v3", "pickplace_v19_action_penalty", "torch==2.13.0", "panda-gym issue #94", "qtopt/pick-pd-v0"]
+    passed = ["PandaReach-v3", "pickplace_recipe", "torch==2.13.0", "panda-gym issue #94", "qtopt/pick-pd-v0"]
     assert all(any(p.search(text) for p in LAB_TOKENS.values()) for text in caught)
     assert not any(p.search(text) for p in LAB_TOKENS.values() for text in passed)

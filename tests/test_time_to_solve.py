@@ -118,8 +118,8 @@ def test_tqc_baselines_get_the_recipes_expert_data(monkeypatch):
     import configs
 
     for baseline, recipe in (
-        ("pickplace_tqc_her_pd", "pickplace_v19_action_penalty"),
-        ("push_tqc_her_pd", "push_v18_action_penalty"),
+        ("pickplace_tqc_her_pd", "pickplace_recipe"),
+        ("push_tqc_her_pd", "push_recipe"),
     ):
         tqc, shipped = configs.EXPERIMENTS[baseline], configs.EXPERIMENTS[recipe]
         assert (tqc.algo, tqc.buffer, tqc.env_id, tqc.budget) == ("tqc", "her", shipped.env_id, shipped.budget)

@@ -714,7 +714,7 @@ def test_benchmark_configurations_are_built_from_the_yml(tmp_path):
         model.get_env().close()
         return model, {type(callback).__name__: callback for callback in callbacks}
 
-    for name in ("pickplace_v19_action_penalty", "pickplace_v19_300k"):  # the zoo's entry and its longer run
+    for name in ("pickplace_recipe", "pickplace_recipe_300k"):  # the zoo's entry and its longer run
         for experiments, interval, penalty, offline, pretrain in (
             (configs.EXPERIMENTS, 200, 0.2, 30000, 5000),
             (edited, 300, 0.3, 20000, 400),
