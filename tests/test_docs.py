@@ -20,7 +20,7 @@ DOCS = ROOT / "docs"
 # and dates.
 LAB_TOKENS = {
     "issue number": re.compile(r"\bissues? \d+", re.IGNORECASE),
-    "config version name": re.compile(r"(?<![\w.\-/])v\d+\b"),
+    "config version name": re.compile(r"(?<![\w.\-/])v\d+\b|_v\d+(?:_|\b)"),
     "machine letter": re.compile(r"\bmachines? [A-Z]\b"),
     "date": re.compile(r"\b20\d\d-\d\d-\d\d\b"),
 }
@@ -118,7 +118,7 @@ def test_long_pages_have_a_table_of_contents():
 
 def test_lab_token_patterns():
     # The patterns catch the record's tokens and leave env ids, configuration names and versions alone.
-    caught = ["issue 13", "the v19 recipe", "(v5)", "machine E", "2026-12-18"]
+    caught = ["issue 13", "the v19 recipe", "(v5)", "machine E", "2026-12-18", "pickplace_v19_action_penalty"]
     passed = ["PandaReach-v3", "pickplace_recipe", "torch==2.13.0", "panda-gym issue #94", "qtopt/pick-pd-v0"]
     assert all(any(p.search(text) for p in LAB_TOKENS.values()) for text in caught)
     assert not any(p.search(text) for p in LAB_TOKENS.values() for text in passed)
