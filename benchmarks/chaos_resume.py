@@ -288,6 +288,28 @@ def _run_to_end(start: Callable[[], subprocess.Popen | None], name: str) -> floa
 
 
 # ------------------------------------------------------------------------------------ path 1: benchmarks/run.py
+def run_straight_and_killed(
+    report: ChaosReport,
+    work: Path,
+    start: Callable[[Path], Callable[[], subprocess.Popen | None]],
+    rng: random.Random,
+    kills: int,
+) -> None:
+    """
+    Run a path to its end undisturbed in ``work/straight``, then again in ``work/killed`` with SIGKILLs.
+
+    :param report: The path's report (its kill counts are filled in).
+    :param work: Empty folder for both runs.
+    :param start: Folder -> starter of that run's processes.
+    :param rng: Generator of the kill plans.
+    :param kills: Number of kills.
+    """
+    for name in ("straight", "killed"):
+        (work / name).mkdir(parents=True)
+    wall_s = _run_to_end(start(work / "straight"), report.path)
+    run_with_kills(report, start(work / "killed"), work / "killed", rng, kills, max_delay=0.5 * wall_s)
+
+
 def _runner_start(folder: Path, config: str) -> Callable[[], subprocess.Popen | None]:
     env = {"QTOPT_RESULTS": str(folder / "results"), "QTOPT_CHECKPOINTS": str(folder / "checkpoints")}
     command = [sys.executable, str(BENCHMARKS / "run.py"), "--single", config, "0", "--eval-episodes", "2"]
@@ -317,10 +339,7 @@ def chaos_runner(work: Path, rng: random.Random, kills: int, config: str = RUNNE
     :return: The report.
     """
     report, begin = ChaosReport("runner"), time.perf_counter()
-    for name in ("straight", "killed"):
-        (work / name).mkdir(parents=True)
-    wall_s = _run_to_end(_runner_start(work / "straight", config), "runner")
-    run_with_kills(report, _runner_start(work / "killed", config), work / "killed", rng, kills, max_delay=0.5 * wall_s)
+    run_straight_and_killed(report, work, lambda folder: _runner_start(folder, config), rng, kills)
     (straight, straight_rows), (killed, killed_rows) = (_runner_result(work / n, config) for n in ("straight", "killed"))
     report.differences += compare_models(straight / "model.zip", killed / "model.zip")
     report.differences += compare_buffers(straight / "buffer.pkl", killed / "buffer.pkl")
@@ -382,10 +401,7 @@ def chaos_zoo(work: Path, rng: random.Random, kills: int) -> ChaosReport:
     :return: The report.
     """
     report, begin = ChaosReport("zoo"), time.perf_counter()
-    for name in ("straight", "killed"):
-        (work / name).mkdir(parents=True)
-    wall_s = _run_to_end(_zoo_start(work / "straight", ZOO_STEPS), "zoo")
-    run_with_kills(report, _zoo_start(work / "killed", ZOO_STEPS), work / "killed", rng, kills, max_delay=0.5 * wall_s)
+    run_straight_and_killed(report, work, lambda folder: _zoo_start(folder, ZOO_STEPS), rng, kills)
     (_, model_a, buffer_a), (_, model_b, buffer_b) = (
         zoo_checkpoints(work / name / "logs")[0] for name in ("straight", "killed")
     )
@@ -476,11 +492,7 @@ def chaos_save_load(
     :return: The report.
     """
     report, begin = ChaosReport("save-load"), time.perf_counter()
-    for name in ("straight", "killed"):
-        (work / name).mkdir(parents=True)
-    wall_s = _run_to_end(_save_load_start(work / "straight", total, buffer_size), "save-load")
-    start = _save_load_start(work / "killed", total, buffer_size)
-    run_with_kills(report, start, work / "killed", rng, kills, max_delay=0.5 * wall_s)
+    run_straight_and_killed(report, work, lambda folder: _save_load_start(folder, total, buffer_size), rng, kills)
     a, b = (work / name / "saves" for name in ("straight", "killed"))
     report.differences += compare_models(a / f"model_{total}.zip", b / f"model_{total}.zip")
     report.differences += compare_buffers(a / f"buffer_{total}.pkl", b / f"buffer_{total}.pkl")
