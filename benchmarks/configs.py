@@ -416,6 +416,19 @@ def grid(folder: Path | None = None) -> dict[str, Experiment]:
         ),
         # The same run continued to 300k env steps; its runs cut at 150k count as runs of the above.
         "push_recipe_300k": recipe(ZOO_FILE, PUSH, 2 * BUDGET, "Push, v18 recipe run to 300k env steps"),
+        # The other panda-gym object tasks on the same recipe (their zoo entries merge Push's): Slide and Stack with
+        # their PD experts, Flip without one (all 150k steps online). The _300k runs cut at 150k count as runs of both.
+        **{
+            f"{name}_recipe{suffix}": recipe(
+                ZOO_FILE, env_id, budget, description, **({} if suffix else {"same_run_as": f"{name}_recipe_300k"})
+            )
+            for name, env_id, description in (
+                ("slide", "PandaSlide-v3", "Slide, the object recipe with the striking PD expert"),
+                ("stack", "PandaStack-v3", "Stack, the object recipe with the stacking PD expert"),
+                ("flip", "PandaFlip-v3", "Flip, the object recipe without expert data (no PD expert)"),
+            )
+            for suffix, budget in (("", BUDGET), ("_300k", 2 * BUDGET))
+        },
         "push_v6_utd2_distributed": utd2_distributed(
             PUSH, V3_LEVERS, "Push, v3 recipe, 2 gradient steps per env step, distributed"
         ),

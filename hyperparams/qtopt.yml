@@ -53,66 +53,41 @@ PandaReach-v3:
   )"
   policy_kwargs: "dict(net_arch=[64, 64])"
 
-# Object tasks: QT-Opt + HER + HGG (Ren et al., 2019). HGGCallback chooses the training episodes'
-# goals and queues them in the training envs' HGGGoalWrapper (it needs both the wrapper and a
-# HerHggReplayBuffer); evaluation episodes keep their real goals (only the callback fills the queue, and
-# only the training envs').
-PandaSlide-v3: &her-defaults
-  # success: not measured (needs millions of steps; no PD expert for Slide)
-  n_timesteps: !!float 3e6
+# Object tasks (Push, PickAndPlace, Slide, Stack, Flip): one recipe. PD-expert data in a normal HER buffer with
+# relabelled terminal successes (relabel_dones: every panda-gym task ends its episode on success), the critics'
+# inputs normalised by their running mean/std, acting on the mean of the Q-heads, offline pre-training, bounded fast
+# targets, and an acting CEM that maximises Q(s, a) - 0.2 |a|^2 (action_penalty=0.2: of near-equal actions the gentler
+# one, against shoves that send the cube off the table). A task without a PD expert (Flip) keeps everything but the
+# two expert callbacks. n_timesteps counts online steps only (30k offline + 120k online: the benchmark's 150k).
+# benchmarks/configs.py builds "push_recipe", "pickplace_recipe", "slide_recipe", "stack_recipe" and "flip_recipe"
+# from these entries (150k env steps). HGG (Ren et al., 2019) is not part of the recipe; to add it, wrap the env in
+# sb3_qtopt.HGGGoalWrapper (after SeededResetWrapper) and list an sb3_qtopt.HGGCallback (e.g. c: 3.0, lipschitz: 5.0)
+# between PDExpertCallback and OfflinePretrainCallback.
+#
+# PandaPush-v3, success at 150k env steps, 50 test episodes: 0.96 / 0.96 / 0.98 / 0.96 (seeds 0-3), mean of the last
+#   three evaluations 0.958; first evaluation >= 0.8 at 40k-55k env steps; 2276-2949 s per run
+#   on one CPU core beside another run. Without the action penalty 0.88 / 0.86 / 0.90; the paper's method
+#   (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84.
+#   Reproduce: python benchmarks/run.py --configs push_recipe --seeds 0 1 2 --jobs 2 (docs/results.md)
+PandaPush-v3: &panda-object-recipe
+  n_timesteps: !!float 1.2e5
   policy: 'MultiInputPolicy'
-  buffer_size: 1000000
-  batch_size: 512
+  buffer_size: 200000
+  batch_size: 256
   learning_rate: !!float 1e-3
   learning_starts: 1000
   gamma: 0.95
   tau: 0.05
   exploration_epsilon: 0.2
-  lagged_target_interval: 1000
+  lagged_target_interval: 200
   n_critics: 2
   cem_samples: 64
   cem_elites: 6
   cem_iterations: 2
-  target_cem_samples: 32
-  target_cem_elites: 4
-  target_cem_iterations: 2
-  env_wrapper:
-    - sb3_qtopt.SeededResetWrapper
-    - sb3_qtopt.HGGGoalWrapper
-  replay_buffer_class: HerHggReplayBuffer
-  replay_buffer_kwargs: "dict(
-    goal_selection_strategy='future',
-    n_sampled_goal=4,
-  )"
-  policy_kwargs: "dict(net_arch=[256, 256, 256])"
-  # HGG's matching constants: c weighs the initial-state distance, lipschitz is L (pool of 1000
-  # trajectories, 50 goals per update: the callback's defaults).
-  callback:
-    - sb3_qtopt.HGGCallback:
-        c: 3.0
-        lipschitz: 5.0
-
-# The object-task recipe, shared by PandaPush-v3 and PandaPickAndPlace-v3: PD-expert data in a normal HER buffer with
-# relabelled terminal successes (relabel_dones), the critics' inputs normalised by their running mean/std, acting on
-# the mean of the Q-heads, offline pre-training, bounded fast targets, and an acting CEM that maximises
-# Q(s, a) - 0.2 |a|^2 (action_penalty=0.2: of near-equal actions the gentler one, against shoves that send the cube
-# off the table). benchmarks/configs.py builds "push_recipe" from this entry (150k env steps, the benchmark's budget);
-# n_timesteps counts online steps only (30k offline + 120k online).
-# Success at 150k env steps, 50 test episodes: 0.96 / 0.96 / 0.98 / 0.96 (seeds 0-3), mean of the last three
-#   evaluations 0.958; first evaluation >= 0.8 at 40k-55k env steps; 2276-2949 s per run
-#   on one CPU core beside another run. Without the action penalty 0.88 / 0.86 / 0.90; the paper's method
-#   (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84.
-#   Reproduce: python benchmarks/run.py --configs push_recipe --seeds 0 1 2 --jobs 2 (docs/results.md)
-PandaPush-v3: &panda-object-recipe
-  <<: *her-defaults
-  n_timesteps: !!float 1.2e5
-  buffer_size: 200000
-  batch_size: 256
-  tau: 0.05
-  lagged_target_interval: 200
-  target_bounds: [-20.0, 0.0]
   target_cem_samples: 16
+  target_cem_elites: 4
   target_cem_iterations: 1
+  target_bounds: [-20.0, 0.0]
   env_wrapper: sb3_qtopt.SeededResetWrapper
   replay_buffer_class: HerHggReplayBuffer
   replay_buffer_kwargs: "dict(
@@ -127,26 +102,30 @@ PandaPush-v3: &panda-object-recipe
     - sb3_qtopt.OfflinePretrainCallback:
         gradient_steps: 5000
 
-# The PandaPush-v3 recipe above. benchmarks/configs.py builds "pickplace_recipe" from this entry.
-# Success at 150k env steps, 50 test episodes: 1.00 / 0.96 / 0.98 / 1.00 (seeds 0-3), mean of the last three
-#   evaluations 0.965; first evaluation >= 0.8 at 45k-60k env steps; 2672-3203 s per run
+# The object recipe above. Success at 150k env steps, 50 test episodes: 1.00 / 0.96 / 0.98 / 1.00 (seeds 0-3), mean
+#   of the last three evaluations 0.965; first evaluation >= 0.8 at 45k-60k env steps; 2672-3203 s per run
 #   on one CPU core beside another run. Without the action penalty 0.94 / 0.96 / 0.94 / 0.88; the paper's method
 #   (hyperparams/qtopt_paper.yml) 0.76 / 0.88 / 0.82.
 #   Reproduce: python benchmarks/run.py --configs pickplace_recipe --seeds 0 1 2 --jobs 2 (docs/results.md)
 PandaPickAndPlace-v3:
   <<: *panda-object-recipe
 
-# Two blocks, two goal markers: HGGGoalWrapper only moves panda-gym's single "target" marker, so
-# HER without HGG here (no HGGGoalWrapper, and no HGGCallback: the merge above would copy it).
+# The object recipe above; the PD expert strikes the puck towards its goal (out of the arm's reach).
+# success: running (benchmarks/run.py --configs slide_recipe --seeds 0, docs/results.md)
+PandaSlide-v3:
+  <<: *panda-object-recipe
+
+# The object recipe above; the PD expert stacks the two cubes (0.95 pure-expert success). HGG is not used here
+# anyway: HGGGoalWrapper only moves panda-gym's single "target" marker, Stack has two.
+# success: running (benchmarks/run.py --configs stack_recipe --seeds 0, docs/results.md)
 PandaStack-v3:
-  <<: *her-defaults
-  # success: not measured at full length
-  n_timesteps: !!float 3e6
-  env_wrapper: sb3_qtopt.SeededResetWrapper
-  replay_buffer_kwargs: "dict(
-    goal_selection_strategy='future',
-    n_sampled_goal=4,
-  )"
+  <<: *panda-object-recipe
+
+# The object recipe without its expert callbacks (no PD expert for Flip): 150k online steps.
+# success: running (benchmarks/run.py --configs flip_recipe --seeds 0, docs/results.md)
+PandaFlip-v3:
+  <<: *panda-object-recipe
+  n_timesteps: !!float 1.5e5
   callback: []
 
 # gymnasium-robotics Fetch tasks (MuJoCo; pip install 'sb3-qtopt[fetch]', docs/guide/fetch.md). rl-zoo3 does not
@@ -190,7 +169,7 @@ FetchReach-v4:
 # HGG instead of pure HER: env_wrapper sb3_qtopt.HGGGoalWrapper plus an sb3_qtopt.HGGCallback after the
 # PDExpertCallback (benchmarks/configs.py "fetch_pickplace_full_hgg").
 FetchPush-v4: &fetch-object-defaults
-  <<: *her-defaults
+  <<: *panda-object-recipe
   n_timesteps: !!float 1.2e5
   buffer_size: 200000
   batch_size: 256

@@ -614,7 +614,21 @@ def test_trial_id_puts_hgg_values_into_callback(tmp_path):
     study.add_trial(optuna.trial.create_trial(params=params, distributions=distributions, value=0.0))
     trial_args = dict(storage=storage, study_name=study_name, trial_id=0)
 
-    hyperparams, saved = make_manager(tmp_path, "PandaSlide-v3", **trial_args).read_hyperparameters()
+    # No shipped entry uses HGG any more: an entry that lists HGGCallback, as a user's file would.
+    conf = tmp_path / "hgg.yml"
+    conf.write_text(
+        yaml.safe_dump(
+            {
+                "PandaSlide-v3": {
+                    **yml_entries()["PandaSlide-v3"],
+                    "replay_buffer_kwargs": "dict(goal_selection_strategy='future', n_sampled_goal=4)",
+                    "env_wrapper": ["sb3_qtopt.SeededResetWrapper", "sb3_qtopt.HGGGoalWrapper"],
+                    "callback": [{"sb3_qtopt.HGGCallback": {"c": 3.0, "lipschitz": 5.0}}],
+                }
+            }
+        )
+    )
+    hyperparams, saved = make_manager(tmp_path, "PandaSlide-v3", config=str(conf), **trial_args).read_hyperparameters()
     assert hyperparams["callback"] == saved["callback"] == [{"sb3_qtopt.HGGCallback": {"c": 2.0, "lipschitz": 4.0}}]
     buffer_kwargs = eval(hyperparams["replay_buffer_kwargs"], eval_namespace())
     assert buffer_kwargs == {"goal_selection_strategy": "future", "n_sampled_goal": 2}
@@ -627,7 +641,7 @@ def test_trial_id_puts_hgg_values_into_callback(tmp_path):
         {"sb3_qtopt.OfflinePretrainCallback": {"gradient_steps": 5000}},
     ]
     with pytest.warns(RuntimeWarning, match="HGGCallback"):
-        hyperparams, _ = make_manager(tmp_path, "PandaStack-v3", **trial_args).read_hyperparameters()
+        hyperparams, _ = make_manager(tmp_path, "PandaFlip-v3", **trial_args).read_hyperparameters()
     assert hyperparams["callback"] == []
 
 
@@ -766,15 +780,18 @@ def test_benchmark_refuses_entries_it_cannot_follow(tmp_path):
 
 def test_yml_callbacks_per_entry():
     entries = yml_entries()
-    hgg = {"sb3_qtopt.HGGCallback": {"c": 3.0, "lipschitz": 5.0}}
-    # Slide holds the online HGG defaults the other object tasks inherit, unless they set their own list.
-    assert entries["PandaSlide-v3"]["callback"] == [hgg]
-    for env_id in ("PandaPush-v3", "PandaPickAndPlace-v3"):
+    # One object recipe: the tasks with a PD expert take its data and pre-training, Flip (none) the rest of it.
+    for env_id in ("PandaPush-v3", "PandaPickAndPlace-v3", "PandaSlide-v3", "PandaStack-v3"):
         assert _class_names(entries[env_id]["callback"]) == [
             "sb3_qtopt.PDExpertCallback",
             "sb3_qtopt.OfflinePretrainCallback",
         ]
-    assert entries["PandaStack-v3"]["callback"] == []
+    assert entries["PandaFlip-v3"]["callback"] == []
+    push = entries["PandaPush-v3"]
+    for env_id in ("PandaPickAndPlace-v3", "PandaSlide-v3", "PandaStack-v3", "PandaFlip-v3"):
+        differing = sorted(key for key in {*push, *entries[env_id]} if push.get(key) != entries[env_id].get(key))
+        assert differing == ([] if env_id != "PandaFlip-v3" else ["callback", "n_timesteps"]), env_id
+    assert not any("HGGCallback" in _class_names(entry.get("callback")) for entry in entries.values())
     assert "callback" not in entries["PandaReach-v3"]
     # No replay buffer takes HGG's old arguments any more.
     assert not any("hgg" in str(entry.get("replay_buffer_kwargs", "")) for entry in entries.values())
