@@ -268,3 +268,21 @@ def find_gripper_wrapper(env: gym.Env) -> DiscreteGripperWrapper:
             return current
         current = current.env
     raise ValueError(f"{env} is not wrapped in DiscreteGripperWrapper")
+
+
+def to_hybrid_space(continuous_action: np.ndarray, action_space: spaces.Space) -> dict[str, np.ndarray]:
+    """
+    :func:`to_hybrid` for the space of a :class:`DiscreteGripperWrapper` (its parts say which ones to make).
+
+    :param continuous_action: Continuous action(s), shape ``(..., 3)`` or ``(..., 4)``.
+    :param action_space: The wrapper's ``Dict`` space (``arm``, and ``gripper`` and/or ``terminate``).
+    :return: The hybrid action(s).
+    :raises TypeError: For another space: a continuous expert's action maps only to the wrapper's parts.
+    """
+    keys = set(action_space.spaces) if isinstance(action_space, spaces.Dict) else set()
+    if ARM not in keys or not keys <= {ARM, GRIPPER, TERMINATE}:
+        raise TypeError(
+            f"A continuous end-effector action (a PD expert's) maps to the Dict(arm, gripper, terminate) spaces of "
+            f"DiscreteGripperWrapper, not to {action_space}: give an expert that answers in that space"
+        )
+    return to_hybrid(continuous_action, gripper=GRIPPER in keys, terminate_action=TERMINATE in keys)

@@ -1,8 +1,10 @@
 """One batched interface over the experts the rollout accepts: PD controllers, ``predict`` objects, callables.
 
 The rollout works with actions in SB3's buffer convention, scaled to ``[-1, 1]`` per dimension of the ``Box``
-action space; experts answer in the env's own action space (SB3's ``predict`` convention), except the PD
-controllers, whose outputs already are in ``[-1, 1]`` (the panda-gym action space).
+action space (the flat layout of :class:`sb3_qtopt.hybrid.HybridActionLayout` for a hybrid ``Dict``/``Tuple`` space);
+experts answer in the env's own action space (SB3's ``predict`` convention), except the PD controllers, whose outputs
+already are in ``[-1, 1]`` (the panda-gym action space; on a :class:`sb3_qtopt.hybrid.DiscreteGripperWrapper` env they
+go through :func:`sb3_qtopt.hybrid.to_hybrid`).
 """
 
 import importlib
@@ -15,6 +17,8 @@ from gymnasium import spaces
 from sb3_qtopt.experts.controllers import PandaPDController
 from sb3_qtopt.experts.failures import FailureMode
 from sb3_qtopt.experts.mixture import PDMixture
+from sb3_qtopt.hybrid.spaces import HybridActionLayout, hybrid_layout_or_none
+from sb3_qtopt.hybrid.wrappers import to_hybrid_space
 
 # What ``ExpertCallback`` and ``collect_expert_dataset`` take as ``expert``
 Expert = Any  # an object with SB3's predict(obs, state, episode_start, deterministic), or a callable obs -> actions
@@ -148,15 +152,17 @@ class BatchExpert:
     """
     The expert of the ``n_envs`` env slots of a rollout, behind the calls the mixture needs.
 
-    :param action_space: The env's bounded ``Box`` action space.
+    :param action_space: The env's bounded ``Box`` action space (the flat ``Box`` of ``layout`` for a hybrid space).
     :param n_envs: Number of env slots.
+    :param layout: The layout of the env's hybrid action space (``None``: a ``Box`` space).
     """
 
     can_inject_failures = False
 
-    def __init__(self, action_space: spaces.Box, n_envs: int) -> None:
+    def __init__(self, action_space: spaces.Box, n_envs: int, layout: HybridActionLayout | None = None) -> None:
         self.action_space = action_space
         self.n_envs = n_envs
+        self.layout = layout
 
     def start(self, mask: np.ndarray, failure: FailureMode, drop_after: int) -> None:
         """
@@ -185,6 +191,12 @@ class BatchExpert:
 
     def _scaled(self, actions: Any, source: str) -> np.ndarray:
         expected = (self.n_envs, *self.action_space.shape)
+        if self.layout is not None:
+            # Hybrid actions (a list of dicts, or a dict of batched parts) in the buffer's flat layout
+            flat = self.layout.to_flat(actions).reshape(-1, self.layout.flat_dim)
+            if flat.shape != expected:
+                raise ValueError(f"{source} returned {len(flat)} hybrid actions, expected {self.n_envs} (one per env)")
+            return flat
         actions = np.asarray(actions)
         if actions.shape != expected:
             raise ValueError(
@@ -204,8 +216,10 @@ class PDBatchExpert(BatchExpert):
     :param n_envs: Number of env slots.
     """
 
-    def __init__(self, controller: PandaPDController, action_space: spaces.Box, n_envs: int) -> None:
-        super().__init__(action_space, n_envs)
+    def __init__(
+        self, controller: PandaPDController, action_space: spaces.Box, n_envs: int, layout: HybridActionLayout | None = None
+    ) -> None:
+        super().__init__(action_space, n_envs, layout)
         self.controller = controller
         self.state = controller.initial_state(n_envs)
         # Tasks without a gripper have nothing to drop: their plans carry no failure (no refusal either)
@@ -220,6 +234,8 @@ class PDBatchExpert(BatchExpert):
 
     def act(self, obs: Any) -> np.ndarray:
         actions, self.state = self.controller.predict(obs, self.state)
+        if self.layout is not None:
+            return self.layout.to_flat(to_hybrid_space(actions, self.layout.action_space)).reshape(self.n_envs, -1)
         return actions
 
 
@@ -237,8 +253,15 @@ class PredictBatchExpert(BatchExpert):
     :param deterministic: Passed to ``predict``.
     """
 
-    def __init__(self, expert: Any, action_space: spaces.Box, n_envs: int, deterministic: bool = True) -> None:
-        super().__init__(action_space, n_envs)
+    def __init__(
+        self,
+        expert: Any,
+        action_space: spaces.Box,
+        n_envs: int,
+        deterministic: bool = True,
+        layout: HybridActionLayout | None = None,
+    ) -> None:
+        super().__init__(action_space, n_envs, layout)
         self.expert = expert
         self.deterministic = deterministic
         self.state: Any = None
@@ -271,8 +294,14 @@ class CallableBatchExpert(BatchExpert):
     :param n_envs: Number of env slots.
     """
 
-    def __init__(self, function: Callable[[Any], Any], action_space: spaces.Box, n_envs: int) -> None:
-        super().__init__(action_space, n_envs)
+    def __init__(
+        self,
+        function: Callable[[Any], Any],
+        action_space: spaces.Box,
+        n_envs: int,
+        layout: HybridActionLayout | None = None,
+    ) -> None:
+        super().__init__(action_space, n_envs, layout)
         self.function = function
 
     def act(self, obs: Any) -> np.ndarray:
@@ -284,17 +313,19 @@ def as_batch_expert(expert: Expert, action_space: spaces.Space, n_envs: int, det
     Wrap an expert for the rollout: a PD controller, else anything with ``predict``, else a callable.
 
     :param expert: The expert.
-    :param action_space: The env's action space (a bounded ``Box``).
+    :param action_space: The env's action space (a bounded ``Box``, or a hybrid ``Dict``/``Tuple``).
     :param n_envs: Number of env slots.
     :param deterministic: Passed to ``predict``.
     :return: The batched expert.
-    :raises TypeError: If ``expert`` has no ``predict`` and is not callable, or the action space is not a bounded ``Box``.
+    :raises TypeError: If ``expert`` has no ``predict`` and is not callable, or the action space is neither a bounded
+        ``Box`` nor a hybrid space.
     """
-    box = check_action_space(action_space)
+    layout = hybrid_layout_or_none(action_space)
+    box = layout.flat_space if layout is not None else check_action_space(action_space)
     if isinstance(expert, PandaPDController):
-        return PDBatchExpert(expert, box, n_envs)
+        return PDBatchExpert(expert, box, n_envs, layout)
     if callable(getattr(expert, "predict", None)):
-        return PredictBatchExpert(expert, box, n_envs, deterministic)
+        return PredictBatchExpert(expert, box, n_envs, deterministic, layout)
     if callable(expert):
-        return CallableBatchExpert(expert, box, n_envs)
+        return CallableBatchExpert(expert, box, n_envs, layout)
     raise not_an_expert(expert)

@@ -11,6 +11,8 @@ from sb3_qtopt.common.envs import ensure_panda_gym_registered
 from sb3_qtopt.common.progress import progress_bar_context
 from sb3_qtopt.experts.controllers import make_pd_controller
 from sb3_qtopt.experts.mixture import EpisodePlan, PDMixture, resolve_mixture, sample_episode_plans
+from sb3_qtopt.hybrid.spaces import is_hybrid_space
+from sb3_qtopt.hybrid.wrappers import continuous_env_id
 from sb3_qtopt.offline.adapters import Expert, as_batch_expert, check_failures_supported, expert_name, unscale_actions
 from sb3_qtopt.offline.dataset import Observations, OfflineDataset, take_rows
 
@@ -109,7 +111,8 @@ def collect_offline_dataset(
     :param env: The VecEnv to roll out on (it is reset first), or an env id to make a single-env one.
     :param n_steps: Number of transitions to record.
     :param mixture: Episode mixture (a :class:`PDMixture`, a preset name or a dict, default: the paper's).
-    :param env_id: Env id used to pick the PD controller (default: read from the envs' spec).
+    :param env_id: Env id used to pick the PD controller (default: read from the envs' spec); a hybrid id of
+        :data:`sb3_qtopt.hybrid.HYBRID_ENV_IDS` gets the controller of the env it wraps.
     :param seed: Seed of the plans, random actions and of the first reset.
     :param progress_bar: Show a progress bar.
     :param controller_kwargs: Keyword arguments of the PD controller.
@@ -126,9 +129,13 @@ def collect_offline_dataset(
         finally:
             own_env.close()
     env_id = env_id if env_id is not None else vec_env_id(env)
-    controller = make_pd_controller(env_id, **(controller_kwargs or {}))
-    if not isinstance(env.action_space, spaces.Box) or not isinstance(env.observation_space, spaces.Dict):
-        raise TypeError("PD experts need a Box action space and Dict (goal-conditioned) observations")
+    controller = make_pd_controller(continuous_env_id(env_id), **(controller_kwargs or {}))
+    hybrid = is_hybrid_space(env.action_space)
+    if not (isinstance(env.action_space, spaces.Box) or hybrid) or not isinstance(env.observation_space, spaces.Dict):
+        raise TypeError(
+            "PD experts need a Box action space (or DiscreteGripperWrapper's hybrid one) and Dict (goal-conditioned) "
+            "observations"
+        )
     return collect_expert_dataset(env, controller, n_steps, mixture, env_id=env_id, seed=seed, progress_bar=progress_bar)
 
 
@@ -153,8 +160,9 @@ def collect_expert_dataset(
     The expert sees the unnormalised batched observations of all envs (what the buffer stores) and answers
     one action per env in the env's action space (see :func:`sb3_qtopt.offline.adapters.as_batch_expert`);
     the dataset holds actions scaled to ``[-1, 1]``, as SB3 buffers do. The env may have goal-conditioned ``Dict``
-    or plain observations, and needs a bounded ``Box`` action space. A mixture with failures needs an expert that
-    injects them (:func:`sb3_qtopt.offline.adapters.check_failures_supported`).
+    or plain observations, and needs a bounded ``Box`` action space, or a hybrid ``Dict``/``Tuple`` one: then the
+    dataset holds the flat actions of :class:`sb3_qtopt.hybrid.HybridActionLayout`, what QTOpt's buffers store.
+    A mixture with failures needs an expert that injects them (:func:`sb3_qtopt.offline.adapters.check_failures_supported`).
 
     :param env: The VecEnv to roll out on (it is reset first).
     :param expert: A PD controller, anything with SB3's ``predict``, or a callable ``batched_obs -> (n_envs, *action_shape)``.
@@ -176,6 +184,7 @@ def collect_expert_dataset(
     check_failures_supported(expert, mixture)
     batch_expert = as_batch_expert(expert, env.action_space, n_envs, deterministic)
     action_space = batch_expert.action_space
+    layout = batch_expert.layout
     vec_normalize = unwrap_vec_normalize(env)
     rng = np.random.default_rng(seed)
 
@@ -206,9 +215,15 @@ def collect_expert_dataset(
             scaled = batch_expert.act(obs)
             for slot, episode in enumerate(episodes):
                 if episode.plan.is_random_step(len(episode)):
-                    scaled[slot] = rng.uniform(-1.0, 1.0, size=scaled.shape[1:])
-            actions = unscale_actions(scaled, action_space)
-            new_obs, rewards, dones, infos = env.step(actions.astype(action_space.dtype))
+                    if layout is not None:
+                        scaled[slot] = layout.sample_flat(1, rng)[0]
+                    else:
+                        scaled[slot] = rng.uniform(-1.0, 1.0, size=scaled.shape[1:])
+            if layout is not None:
+                actions = layout.from_flat(scaled)  # one hybrid action per env
+            else:
+                actions = unscale_actions(scaled, action_space).astype(action_space.dtype)
+            new_obs, rewards, dones, infos = env.step(actions)
             new_obs = raw(new_obs)
             if vec_normalize is not None:
                 rewards = vec_normalize.get_original_reward()
