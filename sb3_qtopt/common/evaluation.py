@@ -15,6 +15,15 @@ def _stack(observations: list[Any]) -> Any:
     return np.stack(observations)
 
 
+def _take(actions: Any, index: int) -> Any:
+    """Action of one env of a batch (hybrid actions: a dict or tuple of batched parts, or a list of actions)."""
+    if isinstance(actions, dict):
+        return {key: value[index] for key, value in actions.items()}
+    if isinstance(actions, tuple):
+        return tuple(value[index] for value in actions)
+    return actions[index]
+
+
 def evaluate_success(
     model: Any,
     env_id: str,
@@ -63,7 +72,7 @@ def evaluate_success(
             actions = actions if n_envs > 1 else [actions]
             episode_start = np.zeros(n_envs, dtype=bool)
             for i in np.flatnonzero(active):
-                observations[i], _, terminated, truncated, info = envs[i].step(actions[i])
+                observations[i], _, terminated, truncated, info = envs[i].step(_take(actions, i))
                 lengths[i] += 1
                 if not (terminated or truncated):
                     continue
