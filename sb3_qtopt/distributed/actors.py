@@ -134,8 +134,15 @@ class Collector(_Actor):
             initial, goals = self.env.env_method("get_recent_tasks", indices=[env_index])[0]
             recorder.task = (initial[-1], goals[-1])
 
-    def _actions(self, random_actions: bool) -> tuple[np.ndarray, np.ndarray]:
+    def _actions(self, random_actions: bool) -> tuple[Any, np.ndarray]:
         # As SB3's OffPolicyAlgorithm._sample_action: the buffer stores actions scaled to [-1, 1].
+        layout = self.policy.action_layout
+        if layout is not None:  # hybrid: as QTOpt._sample_action, per-env actions for the env, flat ones stored
+            if random_actions:
+                actions = [self.action_space.sample() for _ in range(self.env.num_envs)]
+            else:
+                actions, _ = self.view.predict(self.obs, deterministic=False)
+            return layout.env_and_buffer_actions(actions, None if self.action_noise is None else self.action_noise())
         if random_actions:
             unscaled = np.array([self.action_space.sample() for _ in range(self.env.num_envs)])
         else:

@@ -2,6 +2,7 @@
 
 import dataclasses
 import functools
+import inspect
 import warnings
 from typing import Any
 
@@ -19,9 +20,11 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_qtopt.common.checks import check_bool, check_float, check_int
-from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize, q_values_of_action_samples
+from sb3_qtopt.hybrid.spaces import HybridActionLayout, hybrid_layout_or_none
+from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize, cem_noise_dim, q_values_of_action_samples
 from sb3_qtopt.qtopt.ensemble import QTOptCritic, ensemble_q_values
 from sb3_qtopt.qtopt.normalization import NormalizedExtractor
+from sb3_qtopt.qtopt.settings import policy_defaults
 from sb3_qtopt.version import __version__
 
 
@@ -82,6 +85,21 @@ def check_removed_options(options: dict[str, Any]) -> None:
             )
 
 
+def foreach_by_default(optimizer_class: type[th.optim.Optimizer], kwargs: dict[str, Any]) -> dict[str, Any]:
+    """
+    ``kwargs`` with ``foreach=True`` unless given, for optimisers that take it.
+
+    PyTorch's default is the per-parameter loop on a CPU; the multi-tensor update gives the same weights in fewer calls.
+
+    :param optimizer_class: The optimiser class.
+    :param kwargs: Its keyword arguments, as given by the user.
+    :return: The keyword arguments to build it with.
+    """
+    if "foreach" in kwargs or "fused" in kwargs or "foreach" not in inspect.signature(optimizer_class).parameters:
+        return kwargs
+    return {**kwargs, "foreach": True}
+
+
 @functools.lru_cache
 def native_bfloat16(device: th.device) -> bool:
     """
@@ -106,8 +124,13 @@ class QTOptPolicy(BasePolicy):
     (hard-updated by the algorithm). Actions are the CEM maximiser of the first Q-network; actions
     live in ``[-1, 1]`` internally and are rescaled to the action space by ``predict()``.
 
+    A hybrid action space (a ``Dict`` or ``Tuple`` of ``Box`` and discrete parts) is searched and scored as its flat
+    form (:class:`~sb3_qtopt.hybrid.HybridActionLayout`: continuous columns, then one-hot blocks); ``predict()``
+    returns elements of the space (a list of them, one per env, for a batch of observations).
+
     :param observation_space: Observation space.
-    :param action_space: Action space (a bounded ``Box``).
+    :param action_space: Action space (a bounded ``Box``, or a ``Dict``/``Tuple`` of bounded ``Box``, ``Discrete``,
+        ``MultiDiscrete`` and ``MultiBinary`` parts).
     :param lr_schedule: Learning rate schedule (could be constant).
     :param net_arch: Hidden layer sizes of each Q-network (a list, or SAC-style ``dict(qf=[...])``).
     :param activation_fn: Activation function.
@@ -127,7 +150,10 @@ class QTOptPolicy(BasePolicy):
     :param target_cem_iterations: CEM iterations for the Bellman targets (``None``: ``cem_iterations``).
     :param target_cem_bfloat16: Score the target CEM samples under bfloat16 autocast (the chosen value stays float32);
         ``None``: where the device computes bfloat16 natively (see :func:`native_bfloat16`).
-    :param action_heads: Which online Q-heads the acting CEM maximises: ``"first"``, their ``"mean"`` or ``"min"``.
+    :param action_heads: Which online Q-heads the acting CEM maximises: ``"first"``, their ``"mean"`` or ``"min"``
+        (``None``: by task, as ``normalize_observations`` and ``action_penalty``: the object-task recipe's ``"mean"``,
+        ``True``, ``0.2`` for a goal-conditioned observation space, else ``"first"``, ``False``, ``0.0``;
+        :func:`sb3_qtopt.qtopt.settings.policy_defaults`).
     :param normalize_observations: Normalise the critics' inputs (observation and goals) by their running mean and
         std, clipped to ``[-5, 5]``, as the HER reference code does.
     :param action_penalty: The acting CEM maximises ``Q(s, a) - action_penalty * |a|^2``, so that of near-equal
@@ -135,6 +161,8 @@ class QTOptPolicy(BasePolicy):
     :param batched_heads: Evaluate the Q-heads of a critic, and the Polyak and lagged heads that score the target action,
         in one batched product per hidden layer instead of one module at a time (the same values and gradients). Off
         by default: on a CPU it is slower than the module loop (docs/lab/speed.md).
+    :param update_bfloat16: Compute the products of the critic loss (forward and backward) and the targets' final
+        scoring under bfloat16 autocast; weights, optimiser state, losses and targets stay float32.
     :param removed_options: Options of older versions (``REMOVED_OPTIONS``), which their saved models may hold: ignored
         at their old default, refused otherwise.
     """
@@ -146,7 +174,7 @@ class QTOptPolicy(BasePolicy):
     def __init__(
         self,
         observation_space: spaces.Space,
-        action_space: spaces.Box,
+        action_space: spaces.Space,
         lr_schedule: Schedule,
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
@@ -165,10 +193,11 @@ class QTOptPolicy(BasePolicy):
         target_cem_elites: int | None = 4,
         target_cem_iterations: int | None = 1,
         target_cem_bfloat16: bool | None = None,
-        action_heads: str = "first",
-        normalize_observations: bool = False,
-        action_penalty: float = 0.0,
+        action_heads: str | None = None,
+        normalize_observations: bool | None = None,
+        action_penalty: float | None = None,
         batched_heads: bool = False,
+        update_bfloat16: bool = False,
         **removed_options: Any,
     ):
         check_removed_options(removed_options)
@@ -196,14 +225,23 @@ class QTOptPolicy(BasePolicy):
         )
         self.target_cem_bfloat16 = target_cem_bfloat16
         self._warned_slow_bfloat16 = False
+        by_task = policy_defaults(observation_space)
+        action_heads = by_task["action_heads"] if action_heads is None else action_heads
+        normalize_observations = by_task["normalize_observations"] if normalize_observations is None else normalize_observations
+        action_penalty = by_task["action_penalty"] if action_penalty is None else action_penalty
         if action_heads not in ACTION_HEADS:
             raise ValueError(f"action_heads must be one of {ACTION_HEADS}, got {action_heads!r}")
         self.action_heads = action_heads
         self.normalize_observations = check_bool("normalize_observations", normalize_observations)
         self.action_penalty = check_float("action_penalty", action_penalty, low=0.0)
         self.batched_heads = check_bool("batched_heads", batched_heads)
+        self.update_bfloat16 = check_bool("update_bfloat16", update_bfloat16)
+        self.action_layout: HybridActionLayout | None = hybrid_layout_or_none(action_space)
+        # The critics take the flat action: a Box as SB3 stores it, a hybrid space as its layout's flat Box.
+        self.critic_action_space = action_space if self.action_layout is None else self.action_layout.flat_space
         # Multi-dimensional boxes are searched flat, as SB3's critics and buffers store them.
-        self.action_dim = int(np.prod(action_space.shape))
+        self.action_dim = int(np.prod(self.critic_action_space.shape))
+        self.discrete_sizes = () if self.action_layout is None else self.action_layout.block_sizes
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -217,7 +255,7 @@ class QTOptPolicy(BasePolicy):
         self.critic.optimizer = self.optimizer_class(
             self.critic.parameters(),
             lr=lr_schedule(1),  # type: ignore[call-arg]
-            **self.optimizer_kwargs,
+            **foreach_by_default(self.optimizer_class, self.optimizer_kwargs),
         )
         self.register_buffer("cem_fixed_noise", self._fixed_noise())
 
@@ -228,11 +266,13 @@ class QTOptPolicy(BasePolicy):
         Fixed noise makes deterministic actions a pure function of the observation (reproducible across calls and
         after save/load), while exploration draws fresh noise.
 
-        :return: Standard-normal noise ``(cem_iterations, cem_samples, action_dim)``.
+        :return: Standard-normal noise ``(cem_iterations, cem_samples, noise_dim)``, ``noise_dim`` the action dimension
+            for a ``Box`` (see :func:`~sb3_qtopt.qtopt.cem.cem_noise_dim` for hybrid actions).
         """
         generator = th.Generator().manual_seed(0)
         config = self.cem_config
-        return th.randn(config.n_iterations, config.n_samples, self.action_dim, generator=generator)
+        noise_dim = cem_noise_dim(self.action_dim, self.discrete_sizes)
+        return th.randn(config.n_iterations, config.n_samples, noise_dim, generator=generator)
 
     def set_acting(
         self,
@@ -276,7 +316,7 @@ class QTOptPolicy(BasePolicy):
             features_extractor = NormalizedExtractor(self.observation_space, features_extractor)
         critic = QTOptCritic(
             self.observation_space,
-            self.action_space,
+            self.critic_action_space,
             net_arch=self.net_arch,
             features_extractor=features_extractor,
             features_dim=features_extractor.features_dim,
@@ -310,6 +350,7 @@ class QTOptPolicy(BasePolicy):
                 action_penalty=self.action_penalty,
                 normalize_observations=self.normalize_observations,
                 batched_heads=self.batched_heads,
+                update_bfloat16=self.update_bfloat16,
                 lr_schedule=self._dummy_schedule,  # not needed to load the policy alone
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
@@ -342,7 +383,7 @@ class QTOptPolicy(BasePolicy):
         :param bfloat16: Score the samples under bfloat16 autocast (scores are returned in float32).
         :param features: ``critic``'s features of ``obs`` if the caller already has them.
         :param heads: ``None`` scores with the first Q-network, ``"mean"``/``"min"`` combine all of them.
-        :param action_penalty: Weight of ``|a|^2`` subtracted from the Q-values before maximising.
+        :param action_penalty: Weight of ``|a|^2`` subtracted from the Q-values before maximising (continuous columns only).
         :return: Actions in ``[-1, 1]`` ``(batch, action_dim)`` and their scores ``(batch,)`` (Q-values less the penalty).
         """
         if features is None:
@@ -350,12 +391,17 @@ class QTOptPolicy(BasePolicy):
         # The state features are extracted once, outside the CEM iterations
         q_nets = critic.q_networks if heads else critic.q_networks[:1]
         device_type = features.device.type
+        # One-hot blocks add the same |a|^2 to every sample: the penalty is on the continuous columns
+        continuous_dim = self.action_dim - sum(self.discrete_sizes)
 
         def score(actions: th.Tensor) -> th.Tensor:
             with th.autocast(device_type, dtype=th.bfloat16, enabled=bfloat16):
                 values = ensemble_q_values(q_nets, features, actions, batched=self.batched_heads).float()
             combined = values.min(dim=0).values if heads == "min" else values.mean(dim=0)
-            return combined - action_penalty * actions.square().sum(dim=-1) if action_penalty else combined
+            if not action_penalty:
+                return combined
+            penalised = actions[..., :continuous_dim] if self.discrete_sizes else actions
+            return combined - action_penalty * penalised.square().sum(dim=-1)
 
         return cem_maximize(
             score,
@@ -365,7 +411,52 @@ class QTOptPolicy(BasePolicy):
             device=features.device,
             noise=self.cem_fixed_noise if deterministic else None,
             candidates=candidates,
+            discrete_sizes=self.discrete_sizes,
         )
+
+    def predict_flat(
+        self, observation: np.ndarray | dict[str, np.ndarray], deterministic: bool = False
+    ) -> tuple[np.ndarray, bool]:
+        """
+        The CEM action in QT-Opt's internal form (in ``[-1, 1]``; hybrid: continuous columns then one-hot blocks).
+
+        :param observation: One observation or a batch of them (as ``predict()`` takes them).
+        :param deterministic: Use the fixed CEM noise.
+        :return: Flat actions ``(batch, action_dim)`` and whether ``observation`` was a batch.
+        """
+        if isinstance(observation, tuple) and len(observation) == 2 and isinstance(observation[1], dict):
+            raise ValueError(
+                "predict() got an (observation, info) tuple: pass the observation alone (`obs, info = env.reset()` is "
+                "Gymnasium's API, `obs = vec_env.reset()` SB3's VecEnv API)"
+            )
+        self.set_training_mode(False)
+        obs_tensor, vectorized_env = self.obs_to_tensor(observation)
+        with th.no_grad():
+            actions = self._predict(obs_tensor, deterministic=deterministic)
+        return actions.cpu().numpy().reshape(-1, self.action_dim), vectorized_env
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[Any, tuple[np.ndarray, ...] | None]:
+        """
+        The CEM action for an observation, in the action space (SB3's ``predict``).
+
+        :param observation: The input observation (or a batch of them).
+        :param state: Unused (no recurrent policy).
+        :param episode_start: Unused (no recurrent policy).
+        :param deterministic: Use the fixed CEM noise.
+        :return: The action(s) and the (unused) state; a hybrid space gives one element of the space (dict or tuple) for
+            one observation, a list of them (one per env, what a ``VecEnv`` steps with) for a batch.
+        """
+        if self.action_layout is None:
+            return super().predict(observation, state, episode_start, deterministic)
+        flat, vectorized_env = self.predict_flat(observation, deterministic)
+        actions = self.action_layout.from_flat(flat)
+        return (actions if vectorized_env else actions[0]), state
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
@@ -434,6 +525,14 @@ class QTOptPolicy(BasePolicy):
         # Each network's estimate averages its heads; the clipped double-Q minimum is taken between the
         # two networks. A minimum over every head of both was measured to drive PickAndPlace values
         # below the -1 / (1 - gamma) floor of the sparse reward.
+        with th.autocast(target_features.device.type, dtype=th.bfloat16, enabled=self.update_bfloat16):
+            polyak, lagged = self._target_estimates(next_obs, target_features, next_actions)
+        return th.minimum(polyak.float(), lagged.float())
+
+    def _target_estimates(
+        self, next_obs: PyTorchObs, target_features: th.Tensor, next_actions: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """The Polyak target's and the lagged target's estimates at ``next_actions``, each the mean of its heads."""
         # The target's features are reused from the search instead of being extracted a second time.
         if not self.batched_heads:
             chosen = next_actions[:, None, :]
@@ -442,7 +541,7 @@ class QTOptPolicy(BasePolicy):
                 dim=1,
             ).mean(dim=1)
             lagged = th.cat(self.critic_lagged(next_obs, next_actions), dim=1).mean(dim=1, keepdim=True)
-            return th.minimum(polyak, lagged)
+            return polyak, lagged
         # Batched: the Polyak and lagged heads score the chosen action together, each head on its network's features
         lagged_features = self.critic_lagged.extract_features(next_obs, self.critic_lagged.features_extractor)
         polyak_heads, lagged_heads = self.critic_target.q_networks, self.critic_lagged.q_networks
@@ -450,8 +549,7 @@ class QTOptPolicy(BasePolicy):
             [target_features.expand(len(polyak_heads), -1, -1), lagged_features.expand(len(lagged_heads), -1, -1)]
         )
         values = ensemble_q_values([*polyak_heads, *lagged_heads], features, next_actions[:, None, :])
-        polyak, lagged = values[: len(polyak_heads)].mean(dim=0), values[len(polyak_heads) :].mean(dim=0)
-        return th.minimum(polyak, lagged)
+        return values[: len(polyak_heads)].mean(dim=0), values[len(polyak_heads) :].mean(dim=0)
 
     def set_training_mode(self, mode: bool) -> None:
         """
@@ -459,7 +557,9 @@ class QTOptPolicy(BasePolicy):
 
         :param mode: If true, set to training mode, else set to evaluation mode.
         """
-        self.critic.set_training_mode(mode)
+        # Called around every prediction and update: the walk over the modules is skipped when nothing changes
+        if mode != self.critic.training:
+            self.critic.set_training_mode(mode)
         self.training = mode
 
 

@@ -31,11 +31,11 @@ from stable_baselines3.common.type_aliases import (
     ReplayBufferSamples,
     Schedule,
 )
-from stable_baselines3.common.utils import get_parameters_by_name, polyak_update
+from stable_baselines3.common.utils import get_parameters_by_name
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
-from sb3_qtopt.buffers.her_hgg_buffer import GOAL_KEYS, GoalReplayBufferSamples, HerHggReplayBuffer
+from sb3_qtopt.buffers.her_hgg_buffer import GoalReplayBufferSamples, HerHggReplayBuffer
 from sb3_qtopt.common.checks import (
     check_bool,
     check_buffer_spaces,
@@ -45,11 +45,23 @@ from sb3_qtopt.common.checks import (
     describe_buffer_memory,
 )
 from sb3_qtopt.common.files import atomic_write, check_zip_file, load_pickle, resolve_save_path
+from sb3_qtopt.common.goal_envs import is_goal_space
 from sb3_qtopt.common.progress import ProgressCallback
 from sb3_qtopt.common.wrappers import SeededResetWrapper, needs_seeded_resets
-from sb3_qtopt.qtopt.cem import q_values_of_action_samples
+from sb3_qtopt.hybrid.spaces import HybridActionLayout, hybrid_layout_or_none, is_hybrid_space
+from sb3_qtopt.qtopt.cem import q_values_of_action_samples, uniform_actions
 from sb3_qtopt.qtopt.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, QTOptPolicy
-from sb3_qtopt.qtopt.settings import LOSSES, check_settings
+from sb3_qtopt.qtopt.settings import (
+    AUTO,
+    GENERIC_POLICY_DEFAULTS,
+    LOSSES,
+    check_settings,
+    default_relabel_dones,
+    default_target_bounds,
+    policy_defaults,
+    task_defaults,
+)
+from sb3_qtopt.qtopt.targets import foreach_polyak_update
 
 SelfQTOpt = TypeVar("SelfQTOpt", bound="QTOpt")
 
@@ -193,6 +205,13 @@ class QTOpt(OffPolicyAlgorithm):
     (:class:`sb3_qtopt.buffers.HerHggReplayBuffer`, HER's ``future`` strategy, 4 sampled goals);
     an explicit ``replay_buffer_class`` always wins.
 
+    Some defaults depend on the task (``None``, or ``"auto"`` for ``target_bounds``; the values:
+    :mod:`sb3_qtopt.qtopt.settings`, docs/guide/qtopt.md "Defaults"): a goal-conditioned env gets the object-task
+    recipe's ``tau``, ``lagged_target_interval``, ``exploration_epsilon`` and acting options (``policy_kwargs``
+    ``action_heads``, ``normalize_observations``, ``action_penalty``), targets clipped to ``(-1 / (1 - gamma), 0)``
+    where its reward is -1/0, and relabelled successes terminal in the default buffer where it also ends its episodes
+    on success; any other env gets the values these settings always had. The model keeps and saves the resolved values.
+
     A panda-gym env given as a ``gym.Env`` or an id is wrapped in :class:`~sb3_qtopt.common.wrappers.SeededResetWrapper`
     so that a seeded run repeats (panda-gym reseeds from OS entropy at unseeded resets); other envs are used as given.
 
@@ -203,7 +222,7 @@ class QTOpt(OffPolicyAlgorithm):
     :param buffer_size: Size of the replay buffer (it may be smaller than ``batch_size``: batches are drawn with replacement).
     :param learning_starts: How many steps of the model to collect transitions for before learning starts.
     :param batch_size: Minibatch size for each gradient update.
-    :param tau: Polyak coefficient of the target network (between 0 and 1).
+    :param tau: Polyak coefficient of the target network (between 0 and 1; ``None``: by task, see above).
     :param gamma: Discount factor.
     :param train_freq: Update the model every ``train_freq`` steps (int or tuple like ``(5, "step")``).
     :param gradient_steps: Gradient steps after each rollout (``0``: collect only, ``-1``: as many as environment steps).
@@ -213,8 +232,9 @@ class QTOpt(OffPolicyAlgorithm):
     :param optimize_memory_usage: Memory efficient replay buffer variant (see SB3's ``ReplayBuffer``).
     :param n_steps: n-step returns (SB3's ``NStepReplayBuffer`` for Box envs; ``HerHggReplayBuffer`` and its subclasses
         get it with ``gamma`` through their keyword arguments).
-    :param exploration_epsilon: Probability of a uniformly random action when acting stochastically.
-    :param lagged_target_interval: Gradient steps between hard copies of the target into the lagged target.
+    :param exploration_epsilon: Probability of a uniformly random action when acting stochastically (``None``: by task).
+    :param lagged_target_interval: Gradient steps between hard copies of the target into the lagged target (``None``:
+        by task).
     :param loss: TD loss, ``"huber"`` or ``"mse"``.
     :param n_critics: Alias of ``policy_kwargs["n_critics"]`` (``None``: the policy's default).
     :param cem_samples: Alias of ``policy_kwargs["cem_samples"]`` (``None``: the policy's default).
@@ -226,7 +246,8 @@ class QTOpt(OffPolicyAlgorithm):
     :param next_action_candidates: Score the buffer's stored next action as one more target-CEM candidate.
     :param conservative_weight: Weight of the conservative (CQL-style) penalty, 0 for plain QT-Opt (see the design notes).
     :param conservative_samples: Random actions per state for the conservative penalty.
-    :param target_bounds: Optional ``(low, high)`` clip of the TD targets, e.g. ``(-1 / (1 - gamma), 0)`` for a -1/0 reward.
+    :param target_bounds: ``(low, high)`` clip of the TD targets, ``None`` for none, ``"auto"``: ``(-1 / (1 - gamma), 0)``
+        where the env's ``compute_reward`` is a -1/0 goal reward, else none.
     :param policy_kwargs: Additional arguments to be passed to the policy on creation.
     :param stats_window_size: Window size for the rollout logging.
     :param tensorboard_log: The log location for tensorboard (if None, no logging).
@@ -251,7 +272,7 @@ class QTOpt(OffPolicyAlgorithm):
         buffer_size: int = 1_000_000,
         learning_starts: int = 100,
         batch_size: int = 256,
-        tau: float = 0.005,
+        tau: float | None = None,
         gamma: float = 0.95,
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
@@ -260,8 +281,8 @@ class QTOpt(OffPolicyAlgorithm):
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
-        exploration_epsilon: float = 0.1,
-        lagged_target_interval: int = 1000,
+        exploration_epsilon: float | None = None,
+        lagged_target_interval: int | None = None,
         loss: str = "huber",
         n_critics: int | None = None,
         cem_samples: int | None = None,
@@ -273,7 +294,7 @@ class QTOpt(OffPolicyAlgorithm):
         next_action_candidates: bool = True,
         conservative_weight: float = 0.0,
         conservative_samples: int = 8,
-        target_bounds: tuple[float, float] | None = None,
+        target_bounds: tuple[float, float] | str | None = AUTO,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -282,23 +303,22 @@ class QTOpt(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        # Fail before any environment or network is built.
+        # Fail before any environment or network is built (the defaults by task are resolved once the env is known).
+        by_task = dict(tau=tau, exploration_epsilon=exploration_epsilon, lagged_target_interval=lagged_target_interval)
         check_settings(
             learning_rate=learning_rate,
             buffer_size=buffer_size,
             learning_starts=learning_starts,
             batch_size=batch_size,
-            tau=tau,
             gamma=gamma,
             train_freq=train_freq,
             gradient_steps=gradient_steps,
             n_steps=n_steps,
-            exploration_epsilon=exploration_epsilon,
-            lagged_target_interval=lagged_target_interval,
             loss=loss,
             conservative_weight=conservative_weight,
             conservative_samples=conservative_samples,
             target_bounds=target_bounds,
+            **{name: value for name, value in by_task.items() if value is not None},
         )
         policy_kwargs = merge_policy_aliases(
             policy_kwargs,
@@ -338,16 +358,29 @@ class QTOpt(OffPolicyAlgorithm):
         )
         if self.env is not None:
             self._check_action_space()
-        self.exploration_epsilon = exploration_epsilon
-        self.lagged_target_interval = lagged_target_interval
+        # The defaults by task (sb3_qtopt.qtopt.settings), resolved from the env; the model keeps the resolved values.
+        by_task = {**task_defaults(self.observation_space), **{k: v for k, v in by_task.items() if v is not None}}
+        self.tau = by_task["tau"]
+        self.exploration_epsilon = by_task["exploration_epsilon"]
+        self.lagged_target_interval = by_task["lagged_target_interval"]
         self.loss = loss
         self.next_action_candidates = next_action_candidates
         self.conservative_weight = conservative_weight
         self.conservative_samples = conservative_samples
+        if isinstance(target_bounds, str):
+            target_bounds = default_target_bounds(self.env, self.gamma)
         self.target_bounds = None if target_bounds is None else (float(target_bounds[0]), float(target_bounds[1]))
+        if self.observation_space is not None:
+            given = {name: value for name, value in self.policy_kwargs.items() if value is not None}
+            self.policy_kwargs = {**policy_defaults(self.observation_space), **given}
         if self.replay_buffer_class is None and self.env is not None and self._is_goal_env():
             self.replay_buffer_class = HerHggReplayBuffer
-            self.replay_buffer_kwargs = {"n_sampled_goal": 4, "goal_selection_strategy": "future", **self.replay_buffer_kwargs}
+            self.replay_buffer_kwargs = {
+                "n_sampled_goal": 4,
+                "goal_selection_strategy": "future",
+                "relabel_dones": default_relabel_dones(self.env),
+                **self.replay_buffer_kwargs,
+            }
         if self._buffer_takes_n_steps():
             self._forward_n_steps()
 
@@ -356,9 +389,14 @@ class QTOpt(OffPolicyAlgorithm):
 
     def _check_action_space(self) -> None:
         space = self.action_space
+        if is_hybrid_space(space):
+            HybridActionLayout(space)  # raises, naming the part at fault
+            return
         if not isinstance(space, spaces.Box):
             raise ValueError(
-                f"QTOpt needs a continuous Box action space (CEM searches a box), got {type(space).__name__}: {space}"
+                f"QTOpt needs a continuous Box action space (CEM searches a box), or a Dict/Tuple of Box and Discrete/"
+                f"MultiDiscrete/MultiBinary parts for hybrid actions (e.g. Dict(choice={space}) for this one), got "
+                f"{type(space).__name__}: {space}"
             )
         if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
             raise ValueError(f"QTOpt needs a bounded Box action space (finite low and high), got {space}")
@@ -372,8 +410,7 @@ class QTOpt(OffPolicyAlgorithm):
         return OffPolicyAlgorithm._wrap_env(env, verbose, monitor_wrapper)
 
     def _is_goal_env(self) -> bool:
-        space = self.observation_space
-        return isinstance(space, spaces.Dict) and set(GOAL_KEYS) <= set(space.spaces)
+        return is_goal_space(self.observation_space)
 
     def _buffer_takes_n_steps(self) -> bool:
         buffer_class = self.replay_buffer_class
@@ -392,10 +429,13 @@ class QTOpt(OffPolicyAlgorithm):
             kwargs["gamma"] = self.gamma
 
     def _setup_model(self) -> None:
+        # A model saved before these options depended on the task saved only the ones given: it was built with these.
+        self.policy_kwargs = {**GENERIC_POLICY_DEFAULTS, **self.policy_kwargs}
         with warnings.catch_warnings():
             if self._buffer_takes_n_steps():  # SB3 warns that custom buffers ignore n_steps; ours takes it
                 warnings.filterwarnings("ignore", message=r"`n_steps=\d+` is ignored")
-            super()._setup_model()
+            with self._buffer_takes_flat_actions():
+                super()._setup_model()
         self.critic = self.policy.critic
         self.critic_target = self.policy.critic_target
         self.critic_lagged = self.policy.critic_lagged
@@ -404,6 +444,35 @@ class QTOpt(OffPolicyAlgorithm):
         self.critic_batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
         self._loss_fn = LOSSES[self.loss]
         self._report_buffer_memory()
+
+    @contextlib.contextmanager
+    def _buffer_takes_flat_actions(self) -> Iterator[None]:
+        """
+        For a hybrid action space, SB3's ``_setup_model`` builds the replay buffer with the flat ``Box`` of its
+        :class:`~sb3_qtopt.hybrid.HybridActionLayout` (buffers store flat actions and know nothing of the layout),
+        and the policy with the hybrid space itself; ``action_space`` stays the env's (saved, checked on load).
+        """
+        layout = hybrid_layout_or_none(self.action_space)
+        if layout is None:
+            yield
+            return
+        hybrid, policy_class = self.action_space, self.policy_class
+
+        def hybrid_policy(observation_space: spaces.Space, _flat: spaces.Box, lr_schedule: Schedule, **kwargs: Any) -> Any:
+            return policy_class(observation_space, hybrid, lr_schedule, **kwargs)
+
+        self.action_space, self.policy_class = layout.flat_space, hybrid_policy  # type: ignore[assignment]
+        try:
+            yield
+        finally:
+            self.action_space, self.policy_class = hybrid, policy_class
+        if self.seed is not None:  # SB3's set_random_seed seeded the flat Box in its place
+            self.action_space.seed(self.seed)
+
+    @property
+    def action_layout(self) -> HybridActionLayout | None:
+        """The flat layout of a hybrid action space (``None`` for a ``Box``), as the policy holds it."""
+        return self.policy.action_layout
 
     def _report_buffer_memory(self) -> None:
         line, too_large = describe_buffer_memory(self.replay_buffer)
@@ -552,7 +621,7 @@ class QTOpt(OffPolicyAlgorithm):
         buffer = load_pickle(path) if isinstance(path, (str, pathlib.Path)) else load_from_pkl(path, self.verbose)
         if not isinstance(buffer, ReplayBuffer):
             raise TypeError(f"load_replay_buffer: {path} holds a {type(buffer).__name__}, not an SB3 ReplayBuffer")
-        check_buffer_spaces(buffer, self.observation_space, self.action_space, source=str(path))
+        check_buffer_spaces(buffer, self.observation_space, self.policy.critic_action_space, source=str(path))
         self.replay_buffer = buffer
         # The rest as in SB3's OffPolicyAlgorithm.load_replay_buffer (which would unpickle the file again).
         if isinstance(buffer, HerReplayBuffer):
@@ -591,7 +660,9 @@ class QTOpt(OffPolicyAlgorithm):
         :param target_q: Its TD targets ``(batch, 1)``.
         :return: ``critic_loss``, ``q_mean``, ``target_q_mean`` (and ``conservative_penalty``) of the step.
         """
-        current_q = self.critic(replay_data.observations, replay_data.actions)
+        with th.autocast(self.device.type, dtype=th.bfloat16, enabled=self.policy.update_bfloat16):
+            current_q = self.critic(replay_data.observations, replay_data.actions)
+        current_q = tuple(q.float() for q in current_q)
         critic_loss = sum(self._loss_fn(q, target_q) for q in current_q)
         assert isinstance(critic_loss, th.Tensor)
         stats: dict[str, float] = {}
@@ -609,8 +680,8 @@ class QTOpt(OffPolicyAlgorithm):
         self.critic.optimizer.step()
         self._n_updates += 1
 
-        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-        polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+        foreach_polyak_update(list(self.critic.parameters()), list(self.critic_target.parameters()), self.tau)
+        foreach_polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
         if self._n_updates % self.lagged_target_interval == 0:
             self.critic_lagged.load_state_dict(self.critic_target.state_dict())
         stats.update(critic_loss=critic_loss.item(), q_mean=current_q[0].mean().item(), target_q_mean=target_q.mean().item())
@@ -625,7 +696,19 @@ class QTOpt(OffPolicyAlgorithm):
         gradient, with the target CEM settings).
         """
         features = self.critic.extract_features(observations, self.critic.features_extractor)
-        random_actions = th.rand(features.shape[0], self.conservative_samples, self.policy.action_dim, device=features.device)
+        if self.policy.discrete_sizes:
+            random_actions = uniform_actions(
+                features.shape[0],
+                self.conservative_samples,
+                self.policy.action_dim,
+                self.policy.discrete_sizes,
+                features.device,
+            )
+        else:
+            random_actions = th.rand(
+                features.shape[0], self.conservative_samples, self.policy.action_dim, device=features.device
+            )
+            random_actions = random_actions * 2 - 1
         with th.no_grad():
             greedy_actions, _ = self.policy.cem_argmax(
                 self.critic,
@@ -634,7 +717,7 @@ class QTOpt(OffPolicyAlgorithm):
                 bfloat16=self.policy.target_bfloat16,
                 features=features.detach(),
             )
-        actions = th.cat([random_actions * 2 - 1, greedy_actions[:, None, :]], dim=1)
+        actions = th.cat([random_actions, greedy_actions[:, None, :]], dim=1)
         penalty = th.zeros((), device=features.device)
         for q_net, q_data in zip(self.critic.q_networks, data_q, strict=True):
             q_candidates = th.cat([q_data, q_values_of_action_samples(q_net, features, actions)], dim=1)
@@ -702,10 +785,20 @@ class QTOpt(OffPolicyAlgorithm):
         :param state: Unused (no recurrent policy).
         :param episode_start: Unused (no recurrent policy).
         :param deterministic: Whether to return the deterministic CEM action.
-        :return: The action(s) and the (unused) state.
+        :return: The action(s) and the (unused) state. A hybrid action space gives an element of the space (a dict or
+            tuple) for one observation, a list of them (one per env, what a ``VecEnv`` steps with) for a batch.
         """
         if not isinstance(observation, tuple):  # an (obs, info) tuple gets SB3's "mixing Gym API" error
             check_finite("observation", observation, " given to predict()")
+        layout = self.policy.action_layout
+        if layout is not None:
+            flat, vectorized_env = self.policy.predict_flat(observation, deterministic)
+            if not deterministic and self.exploration_epsilon > 0:
+                explore = np.random.random(len(flat)) < self.exploration_epsilon
+                if explore.any():
+                    flat[explore] = layout.sample_flat(int(explore.sum()))  # valid random choices, as the Box case
+            hybrid_actions = layout.from_flat(flat)
+            return (hybrid_actions if vectorized_env else hybrid_actions[0]), state
         actions, state = self.policy.predict(observation, state, episode_start, deterministic)
         if deterministic or self.exploration_epsilon <= 0:
             return actions, state
@@ -716,6 +809,21 @@ class QTOpt(OffPolicyAlgorithm):
             batch_actions = batch_actions.copy()
             batch_actions[explore] = np.random.uniform(low, high, size=(int(explore.sum()), *low.shape))
         return batch_actions.reshape(actions.shape), state
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[Any, np.ndarray]:
+        layout = self.policy.action_layout
+        if layout is None:
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        # As SB3 does for a Box: the env steps with its own actions (here a list, one per env), the buffer stores the
+        # flat ones (continuous columns in [-1, 1], action noise added there, then the one-hot blocks).
+        if self.num_timesteps < learning_starts:
+            actions = [self.action_space.sample() for _ in range(n_envs)]
+        else:
+            assert self._last_obs is not None, "self._last_obs was not set"
+            actions, _ = self.predict(self._last_obs, deterministic=False)
+        return layout.env_and_buffer_actions(actions, None if action_noise is None else action_noise())
 
     def set_acting(
         self,
