@@ -14,8 +14,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.her.goal_selection_strategy import KEY_TO_GOAL_STRATEGY, GoalSelectionStrategy
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
-# Keys of a goal-conditioned observation (gymnasium-robotics convention); the one definition in the package.
-GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+from sb3_qtopt.common.goal_envs import GOAL_KEYS, ends_on_success
 
 
 class GoalReplayBufferSamples(NamedTuple):
@@ -87,7 +86,9 @@ class HerHggReplayBuffer(HerReplayBuffer):
     :param n_sampled_goal: Number of virtual transitions per real transition.
     :param goal_selection_strategy: HER strategy: ``"future"``, ``"final"`` or ``"episode"``.
     :param copy_info_dict: Whether to store the info dicts and pass them to ``compute_reward()``.
-    :param relabel_dones: Relabelled transitions are terminal where their new goal is reached (envs that end on success).
+    :param relabel_dones: Relabelled transitions are terminal where their new goal is reached, read from the relabelled
+        reward (0: reached). Valid for envs whose episodes end exactly on success with a -1/0 reward (panda-gym); refused
+        for an env that says it does not end on success (Fetch), and for stored transitions whose end contradicts it.
     :param n_steps: Steps of each sample's return: up to ``n_steps`` rewards of its episode under the sample's goal
         (relabelled or real), cut at the first terminal step and at the episode's end.
     :param gamma: Discount of the n-step returns (QTOpt passes its own ``gamma``).
@@ -118,6 +119,7 @@ class HerHggReplayBuffer(HerReplayBuffer):
         if env is not None:
             problems += self._env_problems(env)
             problems += _episode_length_problems(env, buffer_size, n_envs)
+            problems += _relabel_dones_problems(env, relabel_dones)
         if problems:
             raise ValueError(f"{type(self).__name__}: invalid arguments:\n  - " + "\n  - ".join(problems))
         self._check_memory(buffer_size, observation_space, action_space, n_envs, copy_info_dict)
@@ -222,7 +224,7 @@ class HerHggReplayBuffer(HerReplayBuffer):
 
         :param env: The training VecEnv.
         """
-        problems = self._env_problems(env)
+        problems = self._env_problems(env) + _relabel_dones_problems(env, getattr(self, "relabel_dones", False))
         if problems:
             raise ValueError(f"{type(self).__name__}.set_env: " + "; ".join(problems))
         super().set_env(env)
@@ -325,8 +327,32 @@ class HerHggReplayBuffer(HerReplayBuffer):
         if np.any(self.ep_length[self.pos] > 0):
             # HerReplayBuffer.add() is about to invalidate the old episode stored here.
             self.invalidate_sampling_cache()
+        if self.relabel_dones:
+            self._check_ends_on_success(reward, done, infos)
         self.offline_markers[self.pos] = self._offline_mode
         super().add(obs, next_obs, action, reward, done, infos)
+
+    def _check_ends_on_success(self, reward: np.ndarray, done: np.ndarray, infos: list[dict[str, Any]]) -> None:
+        """
+        Refuse a transition that contradicts what relabel_dones assumes: a reached goal (reward >= 0) ends the episode,
+        and success is what the reward says (an ``info["is_success"]`` with a negative reward is a dense reward).
+        Episodes that also end for other reasons (a failure) are allowed: their real samples keep that end.
+        """
+        # A time-out says nothing of success: only the episodes that the env ended itself count as ended.
+        timeouts = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos])
+        terminal = np.asarray(done, dtype=bool).reshape(-1) & ~timeouts
+        rewards = np.asarray(reward, dtype=np.float64).reshape(-1)
+        success = np.array([bool(info.get("is_success", False)) for info in infos])
+        for env_idx in np.flatnonzero(((rewards >= 0) & ~terminal) | (success & (rewards < 0))):
+            problem = (
+                "its episode goes on where the goal is reached (reward 0): the env does not end its episodes on success"
+                if rewards[env_idx] >= 0
+                else f"info['is_success'] is True with reward {rewards[env_idx]}: success cannot be read from the reward"
+            )
+            raise ValueError(
+                "relabel_dones=True makes relabelled transitions terminal where the relabelled reward is 0 (the goal "
+                f"reached), but in env {env_idx} {problem}. Pass replay_buffer_kwargs=dict(relabel_dones=False)"
+            )
 
     def _compute_episode_length(self, env_idx: int) -> None:
         start, end = int(self._current_ep_start[env_idx]), self.pos
@@ -510,6 +536,17 @@ def _space_problems(observation_space: spaces.Space) -> list[str]:
         return [f"the observation space must be a Dict with keys {GOAL_KEYS}, got {observation_space}"]
     if observation_space["achieved_goal"].shape != observation_space["desired_goal"].shape:
         return ["achieved_goal and desired_goal must have the same shape"]
+    return []
+
+
+def _relabel_dones_problems(env: VecEnv, relabel_dones: bool) -> list[str]:
+    # What the env says of its episode ends; an env that cannot tell is checked transition by transition (add()).
+    if relabel_dones and ends_on_success(env) is False:
+        return [
+            "relabel_dones=True makes relabelled transitions terminal where their goal is reached, but this env's "
+            "episodes do not end on success (its compute_terminated(goal, goal, info) is False, as for gymnasium-robotics "
+            "Fetch): pass relabel_dones=False"
+        ]
     return []
 
 

@@ -225,10 +225,10 @@ class QTOptPolicy(BasePolicy):
         )
         self.target_cem_bfloat16 = target_cem_bfloat16
         self._warned_slow_bfloat16 = False
-        by_task = policy_defaults(observation_space)
-        action_heads = by_task["action_heads"] if action_heads is None else action_heads
-        normalize_observations = by_task["normalize_observations"] if normalize_observations is None else normalize_observations
-        action_penalty = by_task["action_penalty"] if action_penalty is None else action_penalty
+        given = dict(action_heads=action_heads, normalize_observations=normalize_observations, action_penalty=action_penalty)
+        options = {**policy_defaults(observation_space), **{name: value for name, value in given.items() if value is not None}}
+        action_heads, normalize_observations = options["action_heads"], options["normalize_observations"]
+        action_penalty = options["action_penalty"]
         if action_heads not in ACTION_HEADS:
             raise ValueError(f"action_heads must be one of {ACTION_HEADS}, got {action_heads!r}")
         self.action_heads = action_heads
