@@ -77,7 +77,7 @@ def to_hybrid(continuous_action: np.ndarray, gripper: bool = True, terminate_act
     return hybrid
 
 
-class DiscreteGripperWrapper(gym.ActionWrapper):
+class DiscreteGripperWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     """
     Continuous arm, discrete gripper: ``Dict(arm=Box(-1, 1, (3,)), gripper=Discrete(2))`` on an end-effector task.
 
@@ -101,7 +101,9 @@ class DiscreteGripperWrapper(gym.ActionWrapper):
     """
 
     def __init__(self, env: gym.Env, terminate_action: bool = False) -> None:
-        super().__init__(env)
+        # Recorded so that the wrapped env's spec (read by SB3 and the rollouts) can name and re-create the wrapper
+        gym.utils.RecordConstructorArgs.__init__(self, terminate_action=terminate_action)
+        gym.ActionWrapper.__init__(self, env)
         box = env.action_space
         if not isinstance(box, spaces.Box) or box.shape not in ((3,), (4,)):
             raise ValueError(
