@@ -16,7 +16,8 @@
 # with -conf (the PickAndPlace and Push entries here are our best measured recipe instead).
 
 # Any other environment: generic and untuned (a line at start says so). Dict observations (goal envs) get
-# MultiInputPolicy instead, and QTOpt stores goal envs in a HerHggReplayBuffer (zoo_plugin/registration.py).
+# MultiInputPolicy instead, and QTOpt stores goal envs in a HerHggReplayBuffer (zoo_plugin/registration.py) and
+# gives them its goal-env defaults, the object recipe's settings (docs/guide/qtopt.md, "Defaults").
 default:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
@@ -44,6 +45,7 @@ PandaReach-v3:
   target_cem_samples: 16
   target_cem_elites: 4
   target_cem_iterations: 1
+  target_bounds: null  # measured without the goal-env defaults (docs/guide/qtopt.md, Defaults): no clip, head 0
   # Seeded runs repeat exactly (see the top of this file).
   env_wrapper: sb3_qtopt.SeededResetWrapper
   replay_buffer_class: HerHggReplayBuffer
@@ -51,7 +53,7 @@ PandaReach-v3:
     goal_selection_strategy='future',
     n_sampled_goal=4,
   )"
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs: "dict(net_arch=[64, 64], action_heads='first', normalize_observations=False, action_penalty=0.0)"
 
 # Object tasks (Push, PickAndPlace, Slide, Stack, Flip): one recipe. PD-expert data in a normal HER buffer with
 # relabelled terminal successes (relabel_dones: every panda-gym task ends its episode on success), the critics'
@@ -69,25 +71,16 @@ PandaReach-v3:
 #   on one CPU core beside another run. Without the action penalty 0.88 / 0.86 / 0.90; the paper's method
 #   (hyperparams/qtopt_paper.yml) 0.82 / 0.88 / 0.84.
 #   Reproduce: python benchmarks/run.py --configs push_recipe --seeds 0 1 2 --jobs 2 (docs/results.md)
+# The rest of the recipe is QTOpt's defaults for goal envs, their one home (sb3_qtopt/qtopt/settings.py; the list:
+# docs/guide/qtopt.md, "Defaults"): tau 0.05, lagged_target_interval 200, exploration_epsilon 0.2, targets clipped
+# to [-1 / (1 - gamma), 0] = [-20, 0] (a -1/0 reward), acting on the mean of the Q-heads with Q(s, a) - 0.2 |a|^2,
+# normalised critic inputs; batch 256, learning rate 1e-3, gamma 0.95, 2 critics of 256 x 256, CEM 64 / 6 / 2 to
+# act and 16 / 4 / 1 for the targets.
 PandaPush-v3: &panda-object-recipe
   n_timesteps: !!float 1.2e5
   policy: 'MultiInputPolicy'
   buffer_size: 200000
-  batch_size: 256
-  learning_rate: !!float 1e-3
   learning_starts: 1000
-  gamma: 0.95
-  tau: 0.05
-  exploration_epsilon: 0.2
-  lagged_target_interval: 200
-  n_critics: 2
-  cem_samples: 64
-  cem_elites: 6
-  cem_iterations: 2
-  target_cem_samples: 16
-  target_cem_elites: 4
-  target_cem_iterations: 1
-  target_bounds: [-20.0, 0.0]
   env_wrapper: sb3_qtopt.SeededResetWrapper
   replay_buffer_class: HerHggReplayBuffer
   replay_buffer_kwargs: "dict(
@@ -95,7 +88,6 @@ PandaPush-v3: &panda-object-recipe
     n_sampled_goal=4,
     relabel_dones=True,
   )"
-  policy_kwargs: "dict(net_arch=[256, 256], action_heads='mean', normalize_observations=True, action_penalty=0.2)"
   callback:
     - sb3_qtopt.PDExpertCallback:
         n_offline_steps: 30000
@@ -154,12 +146,13 @@ FetchReach-v4:
   target_cem_samples: 16
   target_cem_elites: 4
   target_cem_iterations: 1
+  target_bounds: null  # measured without the goal-env defaults (docs/guide/qtopt.md, Defaults): no clip, head 0
   replay_buffer_class: HerHggReplayBuffer
   replay_buffer_kwargs: "dict(
     goal_selection_strategy='future',
     n_sampled_goal=4,
   )"
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  policy_kwargs: "dict(net_arch=[64, 64], action_heads='first', normalize_observations=False, action_penalty=0.0)"
 
 # Object tasks: the paper's full method as in hyperparams/qtopt_paper.yml (PD-expert data, 30k steps of the paper's
 # mixture, the dynamic buffer with EBP and HER, offline pre-training, bounded fast targets); the Fetch PD experts
@@ -189,7 +182,8 @@ FetchPush-v4: &fetch-object-defaults
     dynamic=True,
     offline_sample_ratio=0.2,
   )"
-  policy_kwargs: "dict(net_arch=[256, 256])"
+  # the paper's acting: head 0, raw inputs, no action penalty (not QTOpt's goal-env defaults)
+  policy_kwargs: "dict(net_arch=[256, 256], action_heads='first', normalize_observations=False, action_penalty=0.0)"
   callback:
     - sb3_qtopt.PDExpertCallback:
         n_offline_steps: 30000

@@ -41,7 +41,8 @@ PandaPickAndPlace-v3: &paper
     clip_energy=0.5,
     offline_sample_ratio=0.2,
   )"
-  policy_kwargs: "dict(net_arch=[256, 256])"
+  # the paper acts on head 0 of raw inputs with the plain argmax (not QTOpt's goal-env defaults, which our recipe chose)
+  policy_kwargs: "dict(net_arch=[256, 256], action_heads='first', normalize_observations=False, action_penalty=0.0)"
   callback:
     - sb3_qtopt.PDExpertCallback:
         n_offline_steps: 30000

@@ -710,7 +710,7 @@ def test_benchmark_configurations_are_built_from_the_yml(tmp_path):
     zoo, paper = yml_entries(), yml_entries("qtopt_paper.yml")
     pick = zoo["PandaPickAndPlace-v3"]
     pick["lagged_target_interval"] = 300
-    pick["policy_kwargs"] = pick["policy_kwargs"].replace("action_penalty=0.2", "action_penalty=0.3")
+    pick["policy_kwargs"] = "dict(action_penalty=0.3)"  # the entry leaves it to QTOpt's goal-env default, 0.2
     pick["callback"] = [
         {"sb3_qtopt.PDExpertCallback": {"n_offline_steps": 20000}},
         {"sb3_qtopt.OfflinePretrainCallback": {"gradient_steps": 400}},
@@ -752,7 +752,9 @@ def test_recipe_reader_reads_entries_as_the_zoo(tmp_path):
 
     kwargs = constructor_kwargs(read_entry("PandaPush-v3"))  # merged from the her-defaults anchor
     assert kwargs["replay_buffer_class"] is HerHggReplayBuffer and kwargs["replay_buffer_kwargs"]["relabel_dones"]
-    assert kwargs["policy_kwargs"]["action_penalty"] == 0.2 and kwargs["target_bounds"] == [-20.0, 0.0]
+    # What the recipe shares with QTOpt's goal-env defaults is left to them (their one home): the entry has the rest.
+    assert kwargs["learning_starts"] == 1000 and kwargs["buffer_size"] == 200000
+    assert not {"policy_kwargs", "target_bounds", "tau", "lagged_target_interval"} & set(kwargs)
     assert not {"n_timesteps", "policy", "env_wrapper", "callback"} & set(kwargs)
     assert named_specs("a.B") == [("a.B", {})] and named_specs(None) == [] and named_specs([]) == []
     assert named_specs(["a.B", {"c.D": {"x": 1}}, {"e.F": None}]) == [("a.B", {}), ("c.D", {"x": 1}), ("e.F", {})]
