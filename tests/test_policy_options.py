@@ -164,7 +164,8 @@ def test_set_acting_changes_the_search_and_is_kept_on_save_load(tmp_path, target
 
 def test_set_acting_rejects_bad_values_and_changes_nothing():
     model = point_model()
-    config, heads = model.policy.cem_config, model.policy.action_heads
+    # policy_kwargs hold the options by task resolved (saved with the model): a refused change leaves them as they are
+    config, heads, kwargs = model.policy.cem_config, model.policy.action_heads, dict(model.policy_kwargs)
     with pytest.raises(ValueError, match="cem_elites"):
         model.set_acting(cem_elites=200, action_heads="min")
     with pytest.raises(ValueError, match="action_heads"):
@@ -172,7 +173,7 @@ def test_set_acting_rejects_bad_values_and_changes_nothing():
     with pytest.raises(ValueError, match="cem_samples"):
         model.set_acting(cem_samples=0)
     assert model.policy.cem_config == config and model.policy.action_heads == heads
-    assert model.policy_kwargs == {**TINY}
+    assert model.policy_kwargs == kwargs
 
 
 def test_action_penalty_takes_gentler_actions_keeps_the_targets_and_survives_save_load(tmp_path):
@@ -201,11 +202,12 @@ def test_action_penalty_takes_gentler_actions_keeps_the_targets_and_survives_sav
 def test_action_penalty_is_checked_where_given():
     with pytest.raises(ValueError, match="action_penalty"):
         point_model(action_penalty=-0.1)
-    model = point_model()
+    model = point_model(action_penalty=0.0)
+    kwargs = dict(model.policy_kwargs)
     with pytest.raises(TypeError, match="action_penalty"):
         model.set_acting(cem_samples=128, action_penalty="0.2")
     assert model.policy.action_penalty == 0.0 and model.policy.cem_config.n_samples == 64
-    assert "action_penalty" not in model.policy_kwargs
+    assert model.policy_kwargs == kwargs
 
 
 def with_saved_policy_kwargs(path, **policy_kwargs) -> None:
