@@ -678,16 +678,32 @@ def _wrap_learn(manager_class: type) -> None:
     manager_class.learn = _mark_wrapped(learn, original)
 
 
+def register_env_ids() -> None:
+    """
+    Register sb3-qtopt's own env ids with Gymnasium (the hybrid-action robot tasks, e.g. ``PandaPickAndPlaceHybrid-v3``,
+    see :mod:`sb3_qtopt.hybrid.wrappers`), before ``train.py`` checks ``--env`` against the registry. Registering
+    imports no simulator; a failure only warns, as for the other components.
+    """
+    try:
+        from sb3_qtopt.hybrid import register_hybrid_envs
+
+        register_hybrid_envs()
+    except Exception as exc:  # one broken component must not hide QT-Opt from the zoo
+        warnings.warn(f"sb3-qtopt: the hybrid env ids are not registered: {exc!r}", RuntimeWarning)
+
+
 def patch_exp_manager(exp_manager: ModuleType) -> None:
     """
     Let yml strings name our classes and adapt ``ExperimentManager`` for QT-Opt: default config path,
     buffer-aware samplers whose callback arguments (HGG) reach the trial's callbacks, ``--trial-id`` merging,
-    concurrent study creation with heartbeat, checkpoints with the replay buffer and resuming from them.
+    concurrent study creation with heartbeat, checkpoints with the replay buffer and resuming from them; and register
+    sb3-qtopt's env ids (:func:`register_env_ids`).
 
     :param exp_manager: The ``rl_zoo3.exp_manager`` module.
     """
     # ``_preprocess_hyperparams`` evaluates ``replay_buffer_class``/``*_kwargs`` strings in this namespace.
     _inject_names(vars(exp_manager))
+    register_env_ids()
     manager_class = exp_manager.ExperimentManager
     _wrap_init(manager_class)
     _wrap_objective(manager_class)
