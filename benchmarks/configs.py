@@ -28,6 +28,8 @@ from zoo_plugin.recipes import constructor_kwargs, named_specs, read_entry
 
 PAPER_FILE = "qtopt_paper.yml"
 ZOO_FILE = "qtopt.yml"
+# Experiment.recipe of a configuration that takes QTOpt's defaults, as QTOpt("MultiInputPolicy", env) does.
+ONE_LINER = "QTOpt's defaults"
 
 
 @dataclass
@@ -38,8 +40,8 @@ class Experiment:
     :param env_id: Environment id.
     :param budget: Environment steps in total, offline steps included.
     :param algo: ``"qtopt"`` or ``"tqc"``.
-    :param buffer: ``"her"`` (SB3 HER), ``"normal"`` (HerHggReplayBuffer holding offline + online data)
-        or ``"dynamic"`` (EnergyDynamicBuffer).
+    :param buffer: ``"her"`` (SB3 HER), ``"normal"`` (HerHggReplayBuffer holding offline + online data),
+        ``"dynamic"`` (EnergyDynamicBuffer) or ``"default"`` (QTOpt's own choice, ``replay_buffer_class=None``).
     :param hgg: Use Hindsight Goal Generation.
     :param offline_steps: PD-expert offline steps (0: online only).
     :param offline_mode: PD data mixture preset.
@@ -54,7 +56,8 @@ class Experiment:
         runs of this one in the report, so the grid does not train the same thing twice.
     :param distributed: Train through ``sb3_qtopt.distributed.learn`` with these arguments (``n_collectors``,
         ``n_bellman_updaters``, options); ``None``: ``model.learn``.
-    :param recipe: ``"FILE ENV_ID"``, the yml entry the configuration is built from (or changes); ``None``: built
+    :param recipe: ``"FILE ENV_ID"``, the yml entry the configuration is built from (or changes), or ``ONE_LINER``
+        (QTOpt's defaults: ``model_kwargs`` are all the arguments, none by default); ``None``: built
         from the defaults above.
     :param pretrain_steps: Offline pre-training gradient steps after the offline data (QTOpt only; 0: none).
     :param hgg_kwargs: Keyword arguments of :class:`sb3_qtopt.HGGCallback`.
@@ -495,6 +498,19 @@ def grid(folder: Path | None = None) -> dict[str, Experiment]:
             offline_mode=experiments[shipped].offline_mode,
             description=f"TQC + HER with {shipped}'s PD-expert data",
         )
+    # The one-liner QTOpt("MultiInputPolicy", env): QTOpt's defaults for goal envs and its default buffer, with the
+    # shipped recipe's PD-expert data and pre-training, against that recipe (issue 35).
+    for env_id, shipped, name in ((PICK, "pickplace_recipe", "pickplace_oneliner"), (PUSH, "push_recipe", "push_oneliner")):
+        experiments[name] = Experiment(
+            env_id,
+            BUDGET,
+            buffer="default",
+            offline_steps=experiments[shipped].offline_steps,
+            offline_mode=experiments[shipped].offline_mode,
+            pretrain_steps=experiments[shipped].pretrain_steps,
+            recipe=ONE_LINER,
+            description=f"the one-liner QTOpt('MultiInputPolicy', env) + {shipped}'s PD-expert data and pre-training",
+        )
     _check_shared_runs(experiments)
     return experiments
 
@@ -572,7 +588,8 @@ def _seeded_hgg_env(env: gym.Env) -> gym.Env:
     return HGGGoalWrapper(SeededResetWrapper(env))
 
 
-BUFFER_CLASSES: dict[str, type] = {name: buffer_class for buffer_class, name in BUFFER_NAMES.items()}
+BUFFER_CLASSES: dict[str, type | None] = {name: buffer_class for buffer_class, name in BUFFER_NAMES.items()}
+BUFFER_CLASSES["default"] = None  # QTOpt chooses (HerHggReplayBuffer for a goal env, its relabel_dones by task)
 
 
 def build(experiment: Experiment, seed: int) -> tuple[BaseAlgorithm, list[BaseCallback]]:
