@@ -336,3 +336,29 @@ def test_buffers_store_the_flat_action_and_give_it_back(case):
     samples = buffer.sample(32, env=None).actions.numpy()  # HER relabels goals, never actions
     assert all(any(np.array_equal(row, flat) for flat in stored) for row in samples)
     assert all(env.action_space.contains(action) for action in layout.from_flat(samples))
+
+
+@pytest.mark.slow
+def test_distributed_run_with_hybrid_actions_saves_and_loads(tmp_path):
+    pytest.importorskip("ray")
+    import panda_gym  # noqa: F401
+
+    from sb3_qtopt import distributed
+    from sb3_qtopt.hybrid import DiscreteGripperWrapper
+
+    # PandaReach has a blocked gripper: the wrapper gives Dict(arm=Box(3), terminate=Discrete(2)), rebuilt by collectors
+    wrapper = lambda env: DiscreteGripperWrapper(env, terminate_action=True)  # noqa: E731
+    venv = make_vec_env("PandaReach-v3", wrapper_class=wrapper, seed=0)
+    model = QTOpt(
+        "MultiInputPolicy", venv, policy_kwargs=TINY_NET, batch_size=32, buffer_size=2000, learning_starts=50, seed=0
+    )
+    distributed.learn(model, 100, n_collectors=1, n_bellman_updaters=0)
+    assert model.num_timesteps >= 100 and model.replay_buffer.size() == model.num_timesteps
+    stored = model.replay_buffer.actions[: model.replay_buffer.size(), 0]
+    assert all(venv.action_space.contains(action) for action in model.action_layout.from_flat(stored))
+    obs = venv.reset()
+    actions, _ = model.predict(obs, deterministic=True)
+    assert isinstance(actions, list) and venv.action_space.contains(actions[0])
+    model.save(tmp_path / "model")
+    loaded = QTOpt.load(tmp_path / "model", env=venv)
+    assert_same_action(actions[0], loaded.predict(obs, deterministic=True)[0][0])
