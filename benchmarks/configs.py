@@ -392,6 +392,13 @@ def grid(folder: Path | None = None) -> dict[str, Experiment]:
             "the zoo recipe with one gradient step every second env step",
             dict(train_freq=2),
         ),
+        # Time to solve: the zoo recipe with the critic loss's products and the targets' final scoring in bfloat16
+        # (the target CEM already scores in bfloat16 on a CPU with AVX512-BF16).
+        "pickplace_recipe_bf16": with_levers(
+            recipe(ZOO_FILE, PICK, BUDGET, ""),
+            "the zoo recipe with bfloat16 updates",
+            dict(policy_kwargs=dict(update_bfloat16=True)),
+        ),
         # v13's recipe on Push, against v3's.
         "push_v13_target_cem": relabelled(
             PUSH, BUDGET, V13_LEVERS, "Push, v8 acting search + v13's wider target search (32 x 4 x 2)"

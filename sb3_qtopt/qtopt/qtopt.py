@@ -359,7 +359,9 @@ class QTOpt(OffPolicyAlgorithm):
         if self.env is not None:
             self._check_action_space()
         # The defaults by task (sb3_qtopt.qtopt.settings), resolved from the env; the model keeps the resolved values.
-        by_task = {**task_defaults(self.observation_space), **{k: v for k, v in by_task.items() if v is not None}}
+        # Without an env (QTOpt.load builds the model first, then sets its saved attributes) the space is not known yet
+        observation_space = getattr(self, "observation_space", None)
+        by_task = {**task_defaults(observation_space), **{k: v for k, v in by_task.items() if v is not None}}
         self.tau = by_task["tau"]
         self.exploration_epsilon = by_task["exploration_epsilon"]
         self.lagged_target_interval = by_task["lagged_target_interval"]
@@ -370,9 +372,9 @@ class QTOpt(OffPolicyAlgorithm):
         if isinstance(target_bounds, str):
             target_bounds = default_target_bounds(self.env, self.gamma)
         self.target_bounds = None if target_bounds is None else (float(target_bounds[0]), float(target_bounds[1]))
-        if self.observation_space is not None:
+        if observation_space is not None:
             given = {name: value for name, value in self.policy_kwargs.items() if value is not None}
-            self.policy_kwargs = {**policy_defaults(self.observation_space), **given}
+            self.policy_kwargs = {**policy_defaults(observation_space), **given}
         if self.replay_buffer_class is None and self.env is not None and self._is_goal_env():
             self.replay_buffer_class = HerHggReplayBuffer
             self.replay_buffer_kwargs = {
