@@ -12,6 +12,7 @@ from gymnasium.utils.env_checker import check_env
 from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 
+from sb3_qtopt import PDExpertCallback, QTOpt
 from sb3_qtopt.common.evaluation import evaluate_success
 from sb3_qtopt.experts import make_pd_controller
 from sb3_qtopt.hybrid import (
@@ -129,10 +130,27 @@ def test_terminate_ends_the_episode_judged_at_that_step():
     assert reward == -1.0 == env.unwrapped.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
 
 
+def test_a_priced_termination_in_step_and_in_compute_reward():
+    env = DiscreteGripperWrapper(gym.make("PandaReach-v3"), terminate_action=True, terminate_failure_reward=-20.0)
+    obs, _ = env.reset(seed=0)
+    assert env.step({"arm": np.zeros(3), "terminate": 0})[1] == -1.0
+    obs, reward, terminated, _, info = env.step({"arm": np.zeros(3), "terminate": 1})
+    assert terminated and reward == -20.0 and not info["is_success"]
+    # HER's relabelled rewards (infos passed with copy_info_dict=True): priced where the agent ended short of the goal
+    goal = obs["achieved_goal"]
+    achieved = np.stack([goal, goal, goal + 0.5, goal + 0.5])
+    desired = np.stack([goal] * 4)
+    infos = np.array([{"terminated_by_agent": True}, {}, {"terminated_by_agent": True}, {}])
+    np.testing.assert_array_equal(env.compute_reward(achieved, desired, infos), [0.0, 0.0, -20.0, -1.0])
+    assert env.get_wrapper_attr("compute_reward")(achieved[2], desired[2], {"terminated_by_agent": True}) == -20.0
+    with pytest.raises(ValueError, match="terminate_action=True"):
+        DiscreteGripperWrapper(gym.make(PICK), terminate_failure_reward=-20.0)
+
+
 @needs_fetch
 def test_fetch_passes_the_env_checker_and_terminates_on_success():
     env = DiscreteGripperWrapper(fetch_env("FetchPickAndPlace-v4"), terminate_action=True)
-    assert env.spec.id == "FetchPickAndPlace-v4" and env.spec.additional_wrappers[-1].kwargs == {"terminate_action": True}
+    assert env.spec.id == "FetchPickAndPlace-v4" and env.spec.additional_wrappers[-1].kwargs["terminate_action"]
     check_env(env, skip_render_check=True)
     expert = HybridActionExpert.for_env(make_pd_controller("FetchPickAndPlace-v4"), env)
     obs, _ = env.reset(seed=0)
@@ -176,3 +194,34 @@ def test_offline_data_of_the_wrapped_env_in_a_her_buffer():
     np.testing.assert_array_equal(rewards, -(np.linalg.norm(achieved - goal, axis=1) > 0.05).astype(np.float32))
     assert (rewards == 0).any() and (rewards == -1).any()
     env.close()
+
+
+@pytest.mark.slow
+def test_qtopt_learns_the_wrapped_reach_with_the_expert():
+    # Reach's gripper is blocked: the hybrid part is the terminate action, priced at -1 / (1 - gamma) when it fails
+    def make_env() -> gym.Env:
+        return DiscreteGripperWrapper(gym.make("PandaReach-v3"), terminate_action=True, terminate_failure_reward=-20.0)
+
+    model = QTOpt(
+        "MultiInputPolicy",
+        make_env(),
+        policy_kwargs=dict(net_arch=[64, 64]),
+        replay_buffer_kwargs=dict(copy_info_dict=True),
+        seed=0,
+    )
+    assert model.gamma == 0.95
+    expert = PDExpertCallback(n_offline_steps=500, seed=0)
+    model.learn(2000, callback=expert)
+    assert expert.offline_steps == 500 and expert.dataset.actions.shape == (500, 5)  # arm, then terminate's one-hot
+    env, successes = make_env(), []
+    for episode in range(10):
+        obs, _ = env.reset(seed=1000 + episode)
+        done = False
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            assert env.action_space.contains(action)
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        successes.append(info["is_success"])
+    # An untrained policy reaches about 1 goal in 10 (and quits at once under the env's reward of a termination)
+    assert np.mean(successes) >= 0.5, successes

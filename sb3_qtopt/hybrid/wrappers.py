@@ -86,11 +86,14 @@ class DiscreteGripperWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs)
     through unchanged (its bounds are the env's).
 
     With ``terminate_action=True`` the space gets ``terminate=Discrete(2)`` (QT-Opt's): on ``terminate=1`` the step's
-    commands are executed, then the episode ends (``terminated=True``) and is judged on the state they reached: the
-    reward is the env's reward of that step (for the sparse tasks ``0`` if the goal is reached, else ``-1``) and
-    ``info["is_success"]`` the env's; ``info["terminated_by_agent"]`` is ``True``. This is the reward that
-    ``compute_reward`` gives for the reached goal, so HER's relabelled rewards stay consistent. With the sparse
-    ``-1`` per step, an unsuccessful termination also ends the stream of ``-1``: quitting early is cheap.
+    commands are executed, then the episode ends (``terminated=True``) and is judged on the state they reached:
+    ``info["is_success"]`` is the env's and ``info["terminated_by_agent"]`` is ``True``. The reward is the env's reward
+    of that step (for the sparse tasks ``0`` if the goal is reached, else ``-1``), what ``compute_reward`` gives for the
+    reached goal, so HER's relabelled rewards stay consistent. With the sparse ``-1`` per step, though, an unsuccessful
+    termination also ends the stream of ``-1``: quitting is cheaper than trying for more than two steps.
+    ``terminate_failure_reward`` prices it instead, e.g. ``-1 / (1 - gamma)``, the return of failing for ever: an
+    unsuccessful termination gets that reward, in ``step`` and in the wrapper's ``compute_reward`` (for transitions
+    whose info says ``terminated_by_agent``: HER passes the infos only with ``copy_info_dict=True``).
 
     Tasks whose gripper is blocked (panda-gym's Reach, Push, Slide; Fetch's Reach, Push, Slide) have no gripper to
     make discrete: they are refused, unless ``terminate_action=True``, which gives ``Dict(arm, terminate)`` (the
@@ -98,11 +101,14 @@ class DiscreteGripperWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs)
 
     :param env: A goal env with a ``Box`` action of 3 (blocked gripper) or 4 entries: the displacement, the fingers.
     :param terminate_action: Add QT-Opt's terminate action.
+    :param terminate_failure_reward: Reward of an unsuccessful termination (``None``: the env's reward of that step).
     """
 
-    def __init__(self, env: gym.Env, terminate_action: bool = False) -> None:
+    def __init__(self, env: gym.Env, terminate_action: bool = False, terminate_failure_reward: float | None = None) -> None:
         # Recorded so that the wrapped env's spec (read by SB3 and the rollouts) can name and re-create the wrapper
-        gym.utils.RecordConstructorArgs.__init__(self, terminate_action=terminate_action)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, terminate_action=terminate_action, terminate_failure_reward=terminate_failure_reward
+        )
         gym.ActionWrapper.__init__(self, env)
         box = env.action_space
         if not isinstance(box, spaces.Box) or box.shape not in ((3,), (4,)):
@@ -118,7 +124,15 @@ class DiscreteGripperWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs)
                 f"{name} has a blocked gripper: there is no gripper part to make discrete. Use the env as it is, or "
                 "pass terminate_action=True for Dict(arm, terminate)"
             )
+        if terminate_failure_reward is not None and not terminate_action:
+            raise ValueError("terminate_failure_reward prices the terminate action: pass terminate_action=True with it")
+        if terminate_failure_reward is not None and self._success_function() is None:
+            raise ValueError(
+                f"terminate_failure_reward needs the success test of the task to price relabelled terminations: {name} has "
+                "neither panda-gym's task.is_success nor gymnasium-robotics' _is_success"
+            )
         self.terminate_action = terminate_action
+        self.terminate_failure_reward = terminate_failure_reward
         parts: dict[str, spaces.Space] = {ARM: spaces.Box(box.low[:3], box.high[:3], dtype=box.dtype)}
         if self.gripper:
             parts[GRIPPER] = spaces.Discrete(2)
@@ -158,7 +172,36 @@ class DiscreteGripperWrapper(gym.ActionWrapper, gym.utils.RecordConstructorArgs)
         if self.terminate_action and int(np.asarray(action[TERMINATE]).reshape(())) == 1:
             terminated = True
             info = {**info, TERMINATED_BY_AGENT: True}
+            if self.terminate_failure_reward is not None and not info.get("is_success", False):
+                reward = self.terminate_failure_reward
         return obs, reward, terminated, truncated, info
+
+    def _success_function(self) -> Any:
+        base = self.env.unwrapped
+        task = getattr(base, "task", None)
+        if callable(getattr(task, "is_success", None)):
+            return task.is_success  # type: ignore[union-attr]
+        return getattr(base, "_is_success", None)
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> Any:
+        """
+        The env's ``compute_reward``, with ``terminate_failure_reward`` where an agent's termination misses the goal.
+
+        :param achieved_goal: Achieved goal(s).
+        :param desired_goal: Desired goal(s).
+        :param info: The step's info dict, or one per transition (HER).
+        :return: The reward(s).
+        """
+        reward = self.env.get_wrapper_attr("compute_reward")(achieved_goal, desired_goal, info)
+        if self.terminate_failure_reward is None:
+            return reward
+        infos = [info] if isinstance(info, dict) else list(info)
+        by_agent = np.array([bool(item.get(TERMINATED_BY_AGENT, False)) for item in infos])
+        if not by_agent.any():
+            return reward
+        success = np.asarray(self._success_function()(achieved_goal, desired_goal), dtype=bool).reshape(by_agent.shape)
+        priced = np.where(by_agent & ~success, self.terminate_failure_reward, np.reshape(reward, by_agent.shape))
+        return priced.astype(np.asarray(reward).dtype).reshape(np.shape(reward))
 
 
 def continuous_env_id(env_id: str) -> str:
@@ -171,20 +214,24 @@ def continuous_env_id(env_id: str) -> str:
     return HYBRID_ENV_IDS[env_id][0] if env_id in HYBRID_ENV_IDS else env_id
 
 
-def make_hybrid_env(env_id: str, terminate_action: bool = False, **kwargs: Any) -> DiscreteGripperWrapper:
+def make_hybrid_env(
+    env_id: str, terminate_action: bool = False, terminate_failure_reward: float | None = None, **kwargs: Any
+) -> DiscreteGripperWrapper:
     """
     The entry point of the hybrid env ids: the continuous env, without its time limit (``gym.make`` of the hybrid id
     puts it outside), wrapped in :class:`DiscreteGripperWrapper`.
 
     :param env_id: Id of the continuous env, e.g. ``"PandaPickAndPlace-v3"``.
     :param terminate_action: Add QT-Opt's terminate action.
+    :param terminate_failure_reward: Reward of an unsuccessful termination (``None``: the env's reward of that step).
     :param kwargs: Keyword arguments of the continuous env (``render_mode``, ``reward_type``...).
     :return: The wrapped env.
     """
     ensure_panda_gym_registered(env_id)
     spec = gym.spec(env_id)
     creator = load_env_creator(spec.entry_point) if isinstance(spec.entry_point, str) else spec.entry_point
-    return DiscreteGripperWrapper(creator(**{**spec.kwargs, **kwargs}), terminate_action=terminate_action)
+    env = creator(**{**spec.kwargs, **kwargs})
+    return DiscreteGripperWrapper(env, terminate_action=terminate_action, terminate_failure_reward=terminate_failure_reward)
 
 
 def register_hybrid_envs() -> None:
