@@ -192,3 +192,9 @@ FetchPush-v4: &fetch-object-defaults
 
 FetchPickAndPlace-v4:
   <<: *fetch-object-defaults
+
+# Hybrid actions (docs/guide/hybrid.md): PandaPickAndPlace-v3 with a continuous arm and an open/close gripper,
+# sb3_qtopt.hybrid.DiscreteGripperWrapper; the plugin registers the id. The object recipe as it is; the PD expert
+# drives the wrapped env through sb3_qtopt.hybrid.to_hybrid. success: not measured yet (hybrid vs continuous gripper).
+PandaPickAndPlaceHybrid-v3:
+  <<: *panda-object-recipe
