@@ -12,6 +12,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import DictReplayBuffer, NStepReplayBuffer, ReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
 from sb3_qtopt import QTOpt
@@ -290,6 +291,17 @@ def test_hybrid_conservative_penalty_and_action_penalty_train():
     model = toy_model(conservative_weight=1.0, learning_starts=50, policy_kwargs={**TINY_NET, "action_penalty": 0.5})
     model.learn(120)
     assert ToyHybridEnv.action_space.contains(model.predict(np.zeros(1, np.float32), deterministic=True)[0])
+
+
+def test_action_noise_keeps_actions_valid_and_must_fit_the_continuous_columns():
+    noise = NormalActionNoise(np.zeros(1), np.full(1, 0.3))
+    model = toy_model(action_noise=noise, learning_starts=20, gradient_steps=0)
+    model.learn(40)
+    layout, stored = model.action_layout, model.replay_buffer.actions[:40, 0]
+    assert all(ToyHybridEnv.action_space.contains(action) for action in layout.from_flat(stored))
+    assert set(stored[:, 1:].sum(axis=1)) == {1.0}  # one-hot gripper blocks, untouched
+    with pytest.raises(ValueError, match="1 continuous dimensions"):
+        toy_model(action_noise=NormalActionNoise(np.zeros(2), np.ones(2)), learning_starts=5).learn(10)
 
 
 BUFFER_CASES = {
