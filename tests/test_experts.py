@@ -17,7 +17,8 @@ PICK = "PandaPickAndPlace-v3"
 
 # ---------------------------------------------------------------------------------------------- controllers
 @pytest.mark.parametrize(
-    ("env_id", "minimum"), [("PandaReach-v3", 1.0), ("PandaPush-v3", 0.85), (PICK, 0.85), ("PandaStack-v3", 0.8)]
+    ("env_id", "minimum"),
+    [("PandaReach-v3", 1.0), ("PandaPush-v3", 0.85), (PICK, 0.85), ("PandaStack-v3", 0.8), ("PandaSlide-v3", 0.85)],
 )
 def test_pd_success(env_id, minimum):
     result = evaluate_pd_controller(env_id, n_episodes=20, seed=0, n_envs=4)
@@ -25,7 +26,7 @@ def test_pd_success(env_id, minimum):
     assert result["success_rate"] >= minimum
 
 
-@pytest.mark.parametrize("env_id", ["PandaSlide-v3", "PandaFlip-v3", "PandaReachJoints-v3", "CartPole-v1"])
+@pytest.mark.parametrize("env_id", ["PandaFlip-v3", "PandaSlideJoints-v3", "PandaReachJoints-v3", "CartPole-v1"])
 def test_unsupported_envs(env_id):
     with pytest.raises(NotImplementedError, match="PandaPickAndPlace-v3"):
         make_pd_controller(env_id)

@@ -19,6 +19,7 @@ from sb3_qtopt.experts import (
     FailureMode,
     PDMixture,
     PDState,
+    SlidePDController,
     StackPDController,
     evaluate_pd_controller,
     make_pd_controller,
@@ -37,8 +38,8 @@ def test_every_supported_env_id_makes_its_controller(env_id):
 
 
 def test_registry_lists_every_task_once():
-    assert set(CONTROLLERS) == {"Reach", "Push", "PickAndPlace", "Stack"}
-    assert CONTROLLERS["Stack"] is StackPDController
+    assert set(CONTROLLERS) == {"Reach", "Push", "PickAndPlace", "Stack", "Slide"}
+    assert CONTROLLERS["Stack"] is StackPDController and CONTROLLERS["Slide"] is SlidePDController
     assert all(cls.task == task for task, cls in CONTROLLERS.items())
     assert not set(CONTROLLERS) & set(UNSUPPORTED_TASKS)
     assert len(SUPPORTED_ENV_IDS) == 2 * len(CONTROLLERS)

@@ -58,7 +58,7 @@ def test_import_stays_free_of_mujoco():
 # ---------------------------------------------------------------------------------------------- registry
 def test_fetch_registry():
     assert set(FETCH_CONTROLLERS) == {"Reach", "Push", "PickAndPlace"}
-    assert set(CONTROLLERS) == {"Reach", "Push", "PickAndPlace", "Stack"}  # the panda-gym registry is unchanged
+    assert set(CONTROLLERS) == {"Reach", "Push", "PickAndPlace", "Stack", "Slide"}  # the panda-gym registry is unchanged
     classes = {"Reach": FetchReachPDController, "Push": FetchPushPDController, "PickAndPlace": FetchPickAndPlacePDController}
     for env_id in FETCH_ENV_IDS:
         task = env_id.removeprefix("Fetch").removesuffix("-v4").removesuffix("Dense")

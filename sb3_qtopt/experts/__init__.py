@@ -15,6 +15,7 @@ from sb3_qtopt.experts.controllers import (
     PickAndPlacePDController,
     PushPDController,
     ReachPDController,
+    SlidePDController,
     StackPDController,
     make_pd_controller,
 )
@@ -46,6 +47,7 @@ __all__ = [
     "PickAndPlacePDController",
     "PushPDController",
     "ReachPDController",
+    "SlidePDController",
     "StackPDController",
     "evaluate_pd_controller",
     "make_pd_controller",

@@ -21,6 +21,7 @@ from sb3_qtopt.experts.controllers.registry import (
     parse_fetch_env_id,
     parse_panda_env_id,
 )
+from sb3_qtopt.experts.controllers.slide import SlidePDController
 from sb3_qtopt.experts.controllers.stack import StackPDController
 from sb3_qtopt.experts.failures import FailureMode
 
@@ -50,6 +51,7 @@ __all__ = [
     "PickAndPlacePDController",
     "PushPDController",
     "ReachPDController",
+    "SlidePDController",
     "StackPDController",
     "make_pd_controller",
     "parse_fetch_env_id",

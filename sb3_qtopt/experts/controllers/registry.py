@@ -11,6 +11,7 @@ from sb3_qtopt.experts.controllers.fetch_reach import FetchReachPDController
 from sb3_qtopt.experts.controllers.pick_and_place import PickAndPlacePDController
 from sb3_qtopt.experts.controllers.push import PushPDController
 from sb3_qtopt.experts.controllers.reach import ReachPDController
+from sb3_qtopt.experts.controllers.slide import SlidePDController
 from sb3_qtopt.experts.controllers.stack import StackPDController
 
 
@@ -25,12 +26,11 @@ def _by_task(*classes: type[PandaPDController]) -> dict[str, type[PandaPDControl
 
 # To add an expert: write its controller module, then list its class here
 CONTROLLERS: dict[str, type[PandaPDController]] = _by_task(
-    ReachPDController, PushPDController, PickAndPlacePDController, StackPDController
+    ReachPDController, PushPDController, PickAndPlacePDController, StackPDController, SlidePDController
 )
 
 # panda-gym v3 tasks without a PD controller, with the reason given in the error
 UNSUPPORTED_TASKS: dict[str, str] = {
-    "Slide": "the goal lies out of the arm's reach, so the puck must be struck to slide there, not steered",
     "Flip": "the goal is an orientation of the cube, which the position-only PD scripts do not control",
 }
 
