@@ -293,6 +293,31 @@ def test_hybrid_conservative_penalty_and_action_penalty_train():
     assert ToyHybridEnv.action_space.contains(model.predict(np.zeros(1, np.float32), deterministic=True)[0])
 
 
+@pytest.mark.parametrize(
+    "space",
+    [
+        spaces.Dict(choice=spaces.Discrete(3)),  # discrete parts only: no Gaussian
+        spaces.Dict(arm=spaces.Box(-1.0, 1.0, (2,), np.float32)),  # continuous parts only: the Box CEM
+        spaces.Tuple((spaces.MultiBinary(3), spaces.MultiDiscrete([2, 4]))),
+    ],
+)
+def test_every_kind_of_hybrid_space_trains_and_predicts(space):
+    class Env(gym.Env):
+        observation_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        action_space = space
+
+        def reset(self, *, seed=None, options=None):
+            return np.zeros(2, np.float32), {}
+
+        def step(self, action):
+            assert self.action_space.contains(action), action
+            return np.zeros(2, np.float32), 0.0, True, False, {}
+
+    model = toy_model(Env(), learning_starts=10, batch_size=8, conservative_weight=0.5)
+    model.learn(30)
+    assert space.contains(model.predict(np.zeros(2, np.float32), deterministic=True)[0])
+
+
 def test_action_noise_keeps_actions_valid_and_must_fit_the_continuous_columns():
     noise = NormalActionNoise(np.zeros(1), np.full(1, 0.3))
     model = toy_model(action_noise=noise, learning_starts=20, gradient_steps=0)

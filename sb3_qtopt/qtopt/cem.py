@@ -163,8 +163,9 @@ def _cem_maximize_hybrid(
         best_scores = th.where(improved, elite_scores[:, 0], best_scores)
         best_actions = th.where(improved[:, None], elites[:, 0], best_actions)
         if iteration + 1 < config.n_iterations:
-            mean = elites[..., :continuous_dim].mean(dim=1, keepdim=True)
-            std = elites[..., :continuous_dim].std(dim=1, keepdim=True, unbiased=False).clamp_min(config.min_std)
+            if continuous_dim:  # a space of discrete parts only has no Gaussian to refit
+                mean = elites[..., :continuous_dim].mean(dim=1, keepdim=True)
+                std = elites[..., :continuous_dim].std(dim=1, keepdim=True, unbiased=False).clamp_min(config.min_std)
             for index, (start, size) in enumerate(zip(starts, discrete_sizes, strict=True)):
                 counts = elites[..., start : start + size].sum(dim=1, keepdim=True)
                 frequencies = counts / counts.sum(dim=-1, keepdim=True).clamp_min(1e-12)

@@ -212,6 +212,10 @@ class QTOpt(OffPolicyAlgorithm):
     where its reward is -1/0, and relabelled successes terminal in the default buffer where it also ends its episodes
     on success; any other env gets the values these settings always had. The model keeps and saves the resolved values.
 
+    A hybrid action space, a ``Dict`` or ``Tuple`` of bounded ``Box`` and ``Discrete``/``MultiDiscrete``/``MultiBinary``
+    parts, is searched, scored and stored as one flat vector (:class:`~sb3_qtopt.hybrid.HybridActionLayout`); the env
+    and ``predict()`` get elements of the space.
+
     A panda-gym env given as a ``gym.Env`` or an id is wrapped in :class:`~sb3_qtopt.common.wrappers.SeededResetWrapper`
     so that a seeded run repeats (panda-gym reseeds from OS entropy at unseeded resets); other envs are used as given.
 
