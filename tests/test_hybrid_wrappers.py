@@ -211,7 +211,7 @@ def test_qtopt_learns_the_wrapped_reach_with_the_expert():
     )
     assert model.gamma == 0.95
     expert = PDExpertCallback(n_offline_steps=500, seed=0)
-    model.learn(2000, callback=expert)
+    model.learn(1500, callback=expert)
     assert expert.offline_steps == 500 and expert.dataset.actions.shape == (500, 5)  # arm, then terminate's one-hot
     env, successes = make_env(), []
     for episode in range(10):
@@ -225,3 +225,30 @@ def test_qtopt_learns_the_wrapped_reach_with_the_expert():
         successes.append(info["is_success"])
     # An untrained policy reaches about 1 goal in 10 (and quits at once under the env's reward of a termination)
     assert np.mean(successes) >= 0.5, successes
+
+
+@pytest.mark.slow
+def test_zoo_trains_the_hybrid_entry(tmp_path):
+    # The yml entry of the hybrid id, with tiny settings and its callbacks shortened; the plugin registers the id
+    params = [
+        "learning_starts:50",
+        "buffer_size:2000",
+        "batch_size:16",
+        "policy_kwargs:dict(net_arch=[16,16])",
+        "cem_samples:8",
+        "cem_elites:2",
+        "target_cem_samples:8",
+        "target_cem_elites:2",
+        "callback:[{'sb3_qtopt.PDExpertCallback': dict(n_offline_steps=100, verbose=1)},"
+        "{'sb3_qtopt.OfflinePretrainCallback': dict(gradient_steps=20)}]",
+    ]
+    command = [sys.executable, "-m", "rl_zoo3.train", "--algo", "qtopt", "--env", PICK_HYBRID, "-n", "150"]
+    command += ["--seed", "0", "-f", str(tmp_path), "-params", *params]
+    result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert "PDExpertCallback: 100 offline transitions (generated" in result.stdout
+    [saved] = tmp_path.glob(f"qtopt/{PICK_HYBRID}_1/{PICK_HYBRID}.zip")
+    env = gym.make(PICK_HYBRID)
+    model = QTOpt.load(saved, env=env)
+    action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
+    assert env.action_space.contains(action)
