@@ -153,7 +153,7 @@ class QTOptPolicy(BasePolicy):
     :param action_heads: Which online Q-heads the acting CEM maximises: ``"first"``, their ``"mean"`` or ``"min"``
         (``None``: by task, as ``normalize_observations`` and ``action_penalty``: the object-task recipe's ``"mean"``,
         ``True``, ``0.2`` for a goal-conditioned observation space, else ``"first"``, ``False``, ``0.0``;
-        :func:`sb3_qtopt.qtopt.settings.policy_defaults`).
+        ``sb3_qtopt.qtopt.settings.policy_defaults``).
     :param normalize_observations: Normalise the critics' inputs (observation and goals) by their running mean and
         std, clipped to ``[-5, 5]``, as the HER reference code does.
     :param action_penalty: The acting CEM maximises ``Q(s, a) - action_penalty * |a|^2``, so that of near-equal

@@ -206,7 +206,7 @@ class QTOpt(OffPolicyAlgorithm):
     an explicit ``replay_buffer_class`` always wins.
 
     Some defaults depend on the task (``None``, or ``"auto"`` for ``target_bounds``; the values:
-    :mod:`sb3_qtopt.qtopt.settings`, docs/guide/qtopt.md "Defaults"): a goal-conditioned env gets the object-task
+    ``sb3_qtopt/qtopt/settings.py``, docs/guide/qtopt.md "Defaults"): a goal-conditioned env gets the object-task
     recipe's ``tau``, ``lagged_target_interval``, ``exploration_epsilon`` and acting options (``policy_kwargs``
     ``action_heads``, ``normalize_observations``, ``action_penalty``), targets clipped to ``(-1 / (1 - gamma), 0)``
     where its reward is -1/0, and relabelled successes terminal in the default buffer where it also ends its episodes
