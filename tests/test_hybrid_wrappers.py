@@ -196,6 +196,19 @@ def test_offline_data_of_the_wrapped_env_in_a_her_buffer():
     env.close()
 
 
+def test_offline_data_of_a_blocked_gripper_with_terminate():
+    env = make_vec_env(
+        "PandaPush-v3", n_envs=1, seed=0, wrapper_class=DiscreteGripperWrapper, wrapper_kwargs={"terminate_action": True}
+    )
+    dataset = collect_offline_dataset(env, 300, mixture="pd_episode", seed=0)
+    assert dataset.actions.shape == (300, 5)  # the arm, then terminate's one-hot block
+    expert_steps = np.repeat(dataset.episode_kinds == "pd", dataset.episode_lengths)
+    # The expert never terminates; random steps choose uniformly, so random episodes end after two steps on average
+    np.testing.assert_array_equal(dataset.actions[expert_steps, 3:], [[1.0, 0.0]] * int(expert_steps.sum()))
+    assert (dataset.actions[~expert_steps, 4] == 1.0).any() and dataset.success_rate > 0.5
+    env.close()
+
+
 @pytest.mark.slow
 def test_qtopt_learns_the_wrapped_reach_with_the_expert():
     # Reach's gripper is blocked: the hybrid part is the terminate action, priced at -1 / (1 - gamma) when it fails
