@@ -19,6 +19,7 @@ from sb3_qtopt import QTOpt
 from sb3_qtopt.buffers import EnergyDynamicBuffer, HerHggReplayBuffer
 from sb3_qtopt.hybrid import HybridActionLayout
 from sb3_qtopt.qtopt.cem import CEMConfig, cem_maximize
+from sb3_qtopt.qtopt.policies import QTOptPolicy
 
 ALL_PARTS = spaces.Dict(
     arm=spaces.Box(-2.0, 1.0, (3,), np.float32),
@@ -255,6 +256,10 @@ def test_qtopt_learns_the_toy_task_and_save_load_predicts_the_same_dicts(tmp_pat
         for obs, action in zip(observations, before, strict=True):
             assert_same_action(action, loaded.predict(obs, deterministic=True)[0])
     loaded.learn(50, reset_num_timesteps=False)  # and it trains on
+    model.policy.save(tmp_path / "policy.pth")  # the policy alone keeps the space too
+    policy = QTOptPolicy.load(tmp_path / "policy.pth")
+    for obs, action in zip(observations, before, strict=True):
+        assert_same_action(action, policy.predict(obs, deterministic=True)[0])
 
 
 @pytest.mark.parametrize("n_envs", [1, 3])

@@ -56,7 +56,7 @@ class _Part:
     label: str
     space: spaces.Space
     columns: slice  # continuous columns (Box) or the columns of its blocks
-    n_blocks: int = 0  # discrete blocks of the part (all of size ``block_size`` but for MultiDiscrete)
+    n_blocks: int = 0  # discrete blocks of the part (0 for a Box)
 
 
 def _label(key: Hashable) -> str:
@@ -102,7 +102,10 @@ class HybridActionLayout:
     Where each part of a ``Dict``/``Tuple`` action space lives in QT-Opt's flat action, and the conversions.
 
     The flat action is the continuous parts (in the space's part order), each ``Box`` flattened and scaled to
-    ``[-1, 1]``, followed by the one-hot blocks of the discrete parts (:attr:`blocks`, in part order).
+    ``[-1, 1]``, followed by the one-hot blocks of the discrete parts (``blocks``, in part order). Its attributes:
+    ``action_space`` (the space given), ``continuous_dim`` (the continuous columns), ``flat_dim`` (all columns),
+    ``blocks`` (a :class:`DiscreteBlock` per choice) and ``flat_space``, the ``Box`` the buffers and critics are built
+    with (``[-1, 1]`` for continuous columns, ``[0, 1]`` for one-hot ones).
 
     :param action_space: A ``gymnasium.spaces.Dict`` or ``Tuple`` of bounded ``Box``, ``Discrete``, ``MultiDiscrete``
         and ``MultiBinary`` parts (no nesting).
