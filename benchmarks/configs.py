@@ -9,6 +9,7 @@ learning (e.g. the PD-expert pre-fill). Budgets count environment steps *includi
 """
 
 import dataclasses
+import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,6 +62,8 @@ class Experiment:
         from the defaults above.
     :param pretrain_steps: Offline pre-training gradient steps after the offline data (QTOpt only; 0: none).
     :param hgg_kwargs: Keyword arguments of :class:`sb3_qtopt.HGGCallback`.
+    :param env_wrappers: Dotted import paths of further env wrappers of the recipe (``RECIPE_WRAPPERS``), applied
+        in order around the seeded env.
     """
 
     env_id: str
@@ -79,6 +82,7 @@ class Experiment:
     recipe: str | None = None
     pretrain_steps: int = 0
     hgg_kwargs: dict[str, Any] = field(default_factory=dict)
+    env_wrappers: tuple[str, ...] = ()
 
 
 BUFFER_NAMES: dict[type, str] = {HerReplayBuffer: "her", HerHggReplayBuffer: "normal", EnergyDynamicBuffer: "dynamic"}
@@ -91,6 +95,8 @@ RECIPE_CALLBACKS = {
 # Entry keys the runner cannot follow (it makes one env, without normalisation or frame stacking).
 UNSUPPORTED_KEYS = ("n_envs", "normalize", "frame_stack", "vec_env_wrapper", "env_kwargs", "monitor_kwargs")
 HER_KEYS = ("n_sampled_goal", "goal_selection_strategy")
+# Wrappers a recipe may add after SeededResetWrapper (and HGGGoalWrapper): they fix an env, the runner applies them.
+RECIPE_WRAPPERS = ("sb3_qtopt.common.panda_flip.FlipRewardWrapper",)
 
 
 def from_recipe(
@@ -142,8 +148,11 @@ def from_recipe(
     expected = (
         ["sb3_qtopt.SeededResetWrapper", "sb3_qtopt.HGGGoalWrapper"] if recipe["hgg"] else ["sb3_qtopt.SeededResetWrapper"]
     )
-    if any(wrapper not in expected for wrapper in wrappers):
-        raise ValueError(f"{name}: the runner wraps the env in {expected}, the entry in {wrappers}")
+    if any(wrapper not in expected + list(RECIPE_WRAPPERS) for wrapper in wrappers):
+        raise ValueError(
+            f"{name}: the runner wraps the env in {expected} and {list(RECIPE_WRAPPERS)}, the entry in {wrappers}"
+        )
+    recipe["env_wrappers"] = tuple(wrapper for wrapper in wrappers if wrapper in RECIPE_WRAPPERS)
     return Experiment(
         env_id,
         budget,
@@ -595,6 +604,12 @@ def _seeded_hgg_env(env: gym.Env) -> gym.Env:
     return HGGGoalWrapper(SeededResetWrapper(env))
 
 
+def _import_name(name: str) -> Any:
+    """The object a dotted import path (``package.module.Name``) names."""
+    module, _, attribute = name.rpartition(".")
+    return getattr(importlib.import_module(module), attribute)
+
+
 BUFFER_CLASSES: dict[str, type | None] = {name: buffer_class for buffer_class, name in BUFFER_NAMES.items()}
 BUFFER_CLASSES["default"] = None  # QTOpt chooses (HerHggReplayBuffer for a goal env, its relabel_dones by task)
 
@@ -610,7 +625,15 @@ def build(experiment: Experiment, seed: int) -> tuple[BaseAlgorithm, list[BaseCa
     from sb3_qtopt import OfflinePretrainCallback, PDExpertCallback
 
     ensure_env_registered(experiment.env_id)  # panda-gym or gymnasium-robotics, imported where needed
-    wrapper = _seeded_hgg_env if experiment.hgg else SeededResetWrapper
+    seeded = _seeded_hgg_env if experiment.hgg else SeededResetWrapper
+    extra = [_import_name(name) for name in experiment.env_wrappers]
+
+    def wrapper(env: gym.Env) -> gym.Env:
+        env = seeded(env)
+        for wrapper_class in extra:
+            env = wrapper_class(env)
+        return env
+
     env = make_vec_env(experiment.env_id, n_envs=1, seed=seed, wrapper_class=wrapper)
     if experiment.recipe is not None:  # the recipe's arguments, all of them
         model_kwargs, buffer_kwargs = dict(experiment.model_kwargs), dict(experiment.buffer_kwargs)

@@ -113,11 +113,15 @@ PandaSlide-v3:
 PandaStack-v3:
   <<: *panda-object-recipe
 
-# The object recipe without its expert callbacks (no PD expert for Flip): 150k online steps.
+# The object recipe without its expert callbacks (no PD expert for Flip): 150k online steps. FlipRewardWrapper
+# scores relabelled goals one by one: panda-gym 3.0.x's compute_reward returns an n x n matrix for n goals.
 # success: running (benchmarks/run.py --configs flip_recipe --seeds 0, docs/results.md)
 PandaFlip-v3:
   <<: *panda-object-recipe
   n_timesteps: !!float 1.5e5
+  env_wrapper:
+    - sb3_qtopt.SeededResetWrapper
+    - sb3_qtopt.common.panda_flip.FlipRewardWrapper
   callback: []
 
 # gymnasium-robotics Fetch tasks (MuJoCo; pip install 'sb3-qtopt[fetch]', docs/guide/fetch.md). rl-zoo3 does not

@@ -792,7 +792,8 @@ def test_yml_callbacks_per_entry():
     push = entries["PandaPush-v3"]
     for env_id in ("PandaPickAndPlace-v3", "PandaSlide-v3", "PandaStack-v3", "PandaFlip-v3"):
         differing = sorted(key for key in {*push, *entries[env_id]} if push.get(key) != entries[env_id].get(key))
-        assert differing == ([] if env_id != "PandaFlip-v3" else ["callback", "n_timesteps"]), env_id
+        # Flip: no expert data (150k online steps), and panda-gym's batched reward fixed (FlipRewardWrapper)
+        assert differing == ([] if env_id != "PandaFlip-v3" else ["callback", "env_wrapper", "n_timesteps"]), env_id
     assert not any("HGGCallback" in _class_names(entry.get("callback")) for entry in entries.values())
     assert "callback" not in entries["PandaReach-v3"]
     # No replay buffer takes HGG's old arguments any more.
