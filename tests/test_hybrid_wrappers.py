@@ -14,7 +14,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_qtopt import PDExpertCallback, QTOpt
 from sb3_qtopt.common.evaluation import evaluate_success
-from sb3_qtopt.experts import make_pd_controller
+from sb3_qtopt.experts import evaluate_pd_controller, make_pd_controller
 from sb3_qtopt.hybrid import (
     HYBRID_ENV_IDS,
     DiscreteGripperWrapper,
@@ -174,6 +174,7 @@ def test_pd_expert_succeeds_on_the_wrapped_env_as_on_the_continuous_one():
     hybrid = evaluate_success(HybridActionExpert(make_pd_controller(PICK)), PICK_HYBRID, n_episodes=20, n_envs=4)
     assert continuous["success_rate"] >= 0.9
     assert hybrid == continuous  # the same episodes: the expert's finger commands are already open/close
+    assert evaluate_pd_controller(PICK_HYBRID, n_episodes=4, env_kwargs={"terminate_action": True})["success_rate"] == 1.0
 
 
 def test_offline_data_of_the_wrapped_env_in_a_her_buffer():
