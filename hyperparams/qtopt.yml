@@ -8,7 +8,7 @@
 # are evaluated by the zoo; QTOpt, HerHggReplayBuffer, EnergyDynamicBuffer, HGGGoalWrapper,
 # HGGCallback, PDExpertCallback and the sb3_qtopt package can be named there without an import.
 # env_wrapper and callback take dotted import paths. A `<<: *anchor` merge copies `callback` too: an
-# entry that inherits HGG's callback list without wanting it sets its own (PandaStack-v3: `[]`). Every Panda entry wraps its env in
+# entry that inherits the expert callbacks without wanting them sets its own (PandaFlip-v3: `[]`). Every Panda entry wraps its env in
 # sb3_qtopt.SeededResetWrapper: panda-gym v3 reseeds its tasks (Reach included) from OS entropy at every
 # unseeded reset, so without it two runs with the same --seed differ from their second episode on.
 
