@@ -31,7 +31,10 @@ CONTROLLERS: dict[str, type[PandaPDController]] = _by_task(
 
 # panda-gym v3 tasks without a PD controller, with the reason given in the error
 UNSUPPORTED_TASKS: dict[str, str] = {
-    "Flip": "the goal is an orientation of the cube, which the position-only PD scripts do not control",
+    "Flip": (
+        "the goal is an orientation of the cube, which the position-only PD scripts do not control: the gripper cannot"
+        " rotate, and a pushed cube slides instead of tipping over"
+    ),
 }
 
 SUPPORTED_ENV_IDS: tuple[str, ...] = tuple(f"Panda{task}{dense}-v3" for task in CONTROLLERS for dense in ("", "Dense"))
