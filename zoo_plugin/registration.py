@@ -602,6 +602,8 @@ def use_default_entry(manager: Any, hyperparams: dict[str, Any], saved_hyperpara
         note = ", with MultiInputPolicy for its Dict observations"
         if set(GOAL_KEYS) <= set(space.spaces) and hyperparams.get("replay_buffer_class") is None:
             note += " and HER (HerHggReplayBuffer, 4 future goals)"
+        if set(GOAL_KEYS) <= set(space.spaces):
+            note += "; QTOpt's defaults for goal envs: the object recipe's settings, docs/guide/qtopt.md"
     print(
         f"sb3-qtopt: {os.path.basename(manager.config)} has no entry for {env_id}: rl-zoo3 uses its generic, untuned "
         f"`default` entry ({manager.n_timesteps} steps{note}); -n sets the steps, -params key:value the rest"
