@@ -106,6 +106,14 @@ def test_task_properties_are_read_from_the_env():
     assert model.target_bounds == (-20.0, 0.0) and model.replay_buffer.relabel_dones is False
 
 
+@pytest.mark.parametrize("task", ["Reach", "Push", "Slide", "PickAndPlace", "Stack", "Flip"])
+def test_every_panda_task_ends_on_success_with_a_sparse_reward(task):
+    sparse, dense = DummyVecEnv([lambda: gym.make(f"Panda{task}-v3")]), DummyVecEnv([lambda: gym.make(f"Panda{task}Dense-v3")])
+    assert ends_on_success(sparse) is True and sparse_goal_reward(sparse)  # Flip's goal is a quaternion
+    assert ends_on_success(dense) is True and not sparse_goal_reward(dense)
+    sparse.close(), dense.close()
+
+
 def predictions(model: QTOpt, env: gym.Env) -> np.ndarray:
     return np.stack([model.predict(env.reset(seed=seed)[0], deterministic=True)[0] for seed in range(4)])
 
