@@ -1,6 +1,9 @@
 """QTOpt's defaults by task: the one-liner on a goal env builds the object recipe, other envs keep today's values,
 saved models keep what they were built with, and relabel_dones is refused where its assumption fails."""
 
+import sys
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -206,3 +209,25 @@ def test_panda_gym_ends_its_episodes_on_success_so_relabelled_dones_hold():
     stored = model.replay_buffer
     rewards, dones = stored.rewards[: stored.size()], stored.dones[: stored.size()] * (1 - stored.timeouts[: stored.size()])
     np.testing.assert_array_equal(dones, (rewards >= 0).astype(np.float32))
+
+
+def test_the_one_liner_benchmark_configurations_differ_from_the_recipes_only_by_the_defaults():
+    sys.path.insert(0, str(Path(__file__).parents[1] / "benchmarks"))
+    try:
+        import configs
+    finally:
+        sys.path.pop(0)
+    for one_liner, recipe in (("pickplace_oneliner", "pickplace_recipe"), ("push_oneliner", "push_recipe")):
+        built = {}
+        for name in (one_liner, recipe):
+            model, callbacks = configs.build(configs.EXPERIMENTS[name], seed=0)
+            model.get_env().close()
+            steps = [
+                (type(callback).__name__, getattr(callback, "n_offline_steps", getattr(callback, "gradient_steps", 0)))
+                for callback in callbacks
+            ]
+            built[name] = (settings(model), model.buffer_size, steps, model.learning_starts)
+        # The same model, expert data and pre-training; only learning_starts is the entry's own (100 against 1000).
+        assert built[one_liner][:3] == built[recipe][:3]
+        assert (built[one_liner][3], built[recipe][3]) == (100, 1000)
+        assert configs.EXPERIMENTS[one_liner].buffer == "default" and configs.EXPERIMENTS[one_liner].model_kwargs == {}
