@@ -83,9 +83,11 @@ def test_explicit_values_win_over_the_defaults_by_task():
     assert {key: getattr(model, key) for key in TODAY} == TODAY
     assert {key: getattr(model.policy, key) for key in TODAY_POLICY} == TODAY_POLICY
     assert model.replay_buffer.relabel_dones is False
-    # None in policy_kwargs is "by task", as the policy's own default.
-    model = QTOpt("MultiInputPolicy", gym.make("PandaReach-v3"), policy_kwargs=dict(**TINY, action_heads=None), seed=0)
+    # None in policy_kwargs is "by task", as the policy's own default; other options keep their own None.
+    kwargs = dict(**TINY, action_heads=None, target_cem_samples=None)
+    model = QTOpt("MultiInputPolicy", gym.make("PandaReach-v3"), policy_kwargs=kwargs, seed=0)
     assert model.policy.action_heads == "mean"
+    assert model.policy.target_cem_config.n_samples == model.policy.cem_config.n_samples == 64  # not the 16 of the default
 
 
 def test_the_policy_resolves_its_options_from_its_observation_space():

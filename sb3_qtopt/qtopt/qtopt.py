@@ -377,8 +377,10 @@ class QTOpt(OffPolicyAlgorithm):
             target_bounds = default_target_bounds(self.env, self.gamma)
         self.target_bounds = None if target_bounds is None else (float(target_bounds[0]), float(target_bounds[1]))
         if observation_space is not None:
-            given = {name: value for name, value in self.policy_kwargs.items() if value is not None}
-            self.policy_kwargs = {**policy_defaults(observation_space), **given}
+            # None is "by task" for these options only (target_cem_samples=None, e.g., follows the acting CEM)
+            options = policy_defaults(observation_space)
+            given = {key: value for key, value in self.policy_kwargs.items() if value is not None or key not in options}
+            self.policy_kwargs = {**options, **given}
         if self.replay_buffer_class is None and self.env is not None and self._is_goal_env():
             self.replay_buffer_class = HerHggReplayBuffer
             self.replay_buffer_kwargs = {
