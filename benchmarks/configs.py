@@ -408,6 +408,11 @@ def grid(folder: Path | None = None) -> dict[str, Experiment]:
             "the zoo recipe with bfloat16 updates",
             dict(policy_kwargs=dict(update_bfloat16=True)),
         ),
+        # Hybrid actions: the object recipe on PickAndPlace with the gripper as an open/close choice
+        # (DiscreteGripperWrapper), against pickplace_recipe's continuous gripper.
+        "pickplace_hybrid_recipe": recipe(
+            ZOO_FILE, "PandaPickAndPlaceHybrid-v3", BUDGET, "the object recipe, continuous arm + discrete gripper"
+        ),
         # v13's recipe on Push, against v3's.
         "push_v13_target_cem": relabelled(
             PUSH, BUDGET, V13_LEVERS, "Push, v8 acting search + v13's wider target search (32 x 4 x 2)"
