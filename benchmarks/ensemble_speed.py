@@ -12,6 +12,7 @@ Examples::
     OMP_NUM_THREADS=1 python benchmarks/ensemble_speed.py
     git archive 984409c sb3_qtopt | tar -x -C /tmp/before
     OMP_NUM_THREADS=1 python benchmarks/ensemble_speed.py --compare /tmp/before --repeats 3
+    OMP_NUM_THREADS=1 python benchmarks/ensemble_speed.py --compare /tmp/before --sides module-loop bfloat16-updates
 """
 
 import argparse
@@ -35,8 +36,17 @@ RECIPE = dict(
     policy_kwargs=dict(net_arch=[256, 256], action_heads="mean", normalize_observations=True, action_penalty=0.2),
 )
 
+# The installed-package variants of --compare: flag name -> label
+SIDES = {
+    "module-loop": "installed, module loop",
+    "batched-heads": "installed, batched heads",
+    "bfloat16-updates": "installed, bfloat16 updates",
+}
 
-def measure(env_id: str, batch_size: int, updates: int, fill_steps: int, batched_heads: bool) -> dict[str, float]:
+
+def measure(
+    env_id: str, batch_size: int, updates: int, fill_steps: int, batched_heads: bool, bfloat16_updates: bool = False
+) -> dict[str, float]:
     """Median milliseconds of ``td_target``, ``gradient_step`` and ``predict`` on the recipe's model."""
     import gymnasium as gym
     import numpy as np
@@ -51,6 +61,8 @@ def measure(env_id: str, batch_size: int, updates: int, fill_steps: int, batched
     settings = {**RECIPE, "batch_size": batch_size}
     if batched_heads:  # not passed otherwise, so that older versions without the option run too
         settings["policy_kwargs"] = {**RECIPE["policy_kwargs"], "batched_heads": True}
+    if bfloat16_updates:
+        settings["policy_kwargs"] = {**settings["policy_kwargs"], "update_bfloat16": True}
     model = QTOpt("MultiInputPolicy", env, learning_starts=10**9, seed=0, **settings)
     model.learn(fill_steps)  # random actions only: learning never starts
     timings: dict[str, list[float]] = {"td_target_ms": [], "gradient_step_ms": [], "update_ms": [], "predict_ms": []}
@@ -71,14 +83,17 @@ def measure(env_id: str, batch_size: int, updates: int, fill_steps: int, batched
             timings["predict_ms"].append((acted - end) * 1000)
     env.close()
     result = {name: round(statistics.median(values), 3) for name, values in timings.items()}
+    # The tenth percentile as well: on a shared machine the median takes in other jobs' time slices, the fast tail less
+    result.update({f"p10_{name}": round(statistics.quantiles(values, n=10)[0], 3) for name, values in timings.items()})
     result["package"] = str(Path(sb3_qtopt.__file__).parent.parent)
     result["numpy"] = np.__version__
     return result
 
 
 def compare(args: argparse.Namespace) -> None:
-    """Runs in turn on ``args.compare``, on the installed package and on it with batched heads; print runs and medians."""
-    runs: dict[str, list[dict[str, float]]] = {"compare": [], "installed, module loop": [], "installed, batched heads": []}
+    """Runs in turn on ``args.compare`` and on the installed package with each of ``args.sides``; print runs and medians."""
+    runs: dict[str, list[dict[str, float]]] = {"compare": [], **{SIDES[side]: [] for side in args.sides}}
+    flags_of = {SIDES[side]: [f"--{side}"] if side != "module-loop" else [] for side in args.sides}
     command = [sys.executable, __file__, "--env", args.env, "--batch-size", str(args.batch_size)]
     command += ["--updates", str(args.updates), "--fill-steps", str(args.fill_steps), "--json"]
     for _ in range(args.repeats):
@@ -87,7 +102,7 @@ def compare(args: argparse.Namespace) -> None:
             if side == "compare":
                 env["PYTHONPATH"] = os.pathsep.join([str(args.compare), env.get("PYTHONPATH", "")])
             load = os.getloadavg()[0]
-            flags = ["--batched-heads"] if side.endswith("batched heads") else []
+            flags = flags_of.get(side, [])
             output = subprocess.run(command + flags, env=env, check=True, capture_output=True, text=True).stdout
             row = {**json.loads(output.strip().splitlines()[-1]), "load_1min": round(load, 2)}
             runs[side].append(row)
@@ -106,13 +121,17 @@ def main() -> None:
     parser.add_argument("--compare", type=Path, help="a folder holding another sb3_qtopt package to alternate with")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--batched-heads", action="store_true", help="policy_kwargs batched_heads=True")
+    parser.add_argument("--bfloat16-updates", action="store_true", help="policy_kwargs update_bfloat16=True")
+    parser.add_argument(
+        "--sides", nargs="+", choices=list(SIDES), default=list(SIDES), help="installed-package variants run by --compare"
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON line (used by --compare)")
     args = parser.parse_args()
     if args.compare:
         print(f"{platform.processor() or platform.machine()}, 1 thread, batch {args.batch_size}, {args.repeats} repeats")
         compare(args)
         return
-    result = measure(args.env, args.batch_size, args.updates, args.fill_steps, args.batched_heads)
+    result = measure(args.env, args.batch_size, args.updates, args.fill_steps, args.batched_heads, args.bfloat16_updates)
     print(json.dumps(result) if args.json else result)
 
 
