@@ -102,8 +102,9 @@ PandaPush-v3: &panda-object-recipe
 PandaPickAndPlace-v3:
   <<: *panda-object-recipe
 
-# The object recipe above; the PD expert strikes the puck towards its goal (out of the arm's reach).
-# success: running (benchmarks/run.py --configs slide_recipe --seeds 0, docs/results.md)
+# The object recipe above; the PD expert launches the puck towards its goal (out of the arm's reach), 0.98 alone.
+# Success at 150k env steps, 50 test episodes, seed 0: 0.38 (0.22-0.52 from 35k on, no trend); 3734 s on one CPU core
+#   beside other jobs. Reproduce: python benchmarks/run.py --configs slide_recipe --seeds 0 (docs/results.md)
 PandaSlide-v3:
   <<: *panda-object-recipe
 
