@@ -2,7 +2,6 @@
 
 import warnings
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -11,7 +10,6 @@ from stable_baselines3.common.save_util import load_from_zip_file, save_to_zip_f
 from torch import nn
 
 from sb3_qtopt import HerHggReplayBuffer, QTOpt
-from sb3_qtopt.common.evaluation import success_rate
 from sb3_qtopt.qtopt.normalization import NormalizedExtractor, RunningNormalizer
 from sb3_qtopt.qtopt.policies import native_bfloat16
 
@@ -112,13 +110,6 @@ def test_unknown_action_heads_is_refused():
 
 
 @pytest.mark.slow
-def test_panda_reach_learns_with_normalized_observations():
-    model = QTOpt("MultiInputPolicy", gym.make("PandaReach-v3"), policy_kwargs=dict(normalize_observations=True), seed=0)
-    model.learn(2000)
-    # Same bound as test_qtopt.py::test_defaults_learn_panda_reach (an untrained policy: 0.02-0.10)
-    assert success_rate(model, "PandaReach-v3", n_episodes=50, seed=1000) >= 0.8
-
-
 def test_target_bfloat16_follows_the_device_unless_set():
     native = native_bfloat16(th.device("cpu"))
     assert point_model().policy.target_bfloat16 is native

@@ -101,6 +101,8 @@ def test_defaults_learn_panda_reach():
     env = gym.make("PandaReach-v3")
     model = QTOpt("MultiInputPolicy", env, seed=0)
     assert isinstance(model.replay_buffer, HerReplayBuffer)
+    # The goal-env defaults normalise the critics' inputs, so this run is also the learning test of the normalisation
+    assert model.policy.normalize_observations and model.policy.action_heads == "mean"
     writer = CaptureWriter()
     model.set_logger(Logger(folder=None, output_formats=[writer]))
     model.learn(2000, log_interval=10)
