@@ -91,16 +91,30 @@ def cem_maximize(
         samples = (mean + std * eps).clamp_(-1.0, 1.0)
         if iteration == 0 and candidates is not None:
             samples = th.cat([samples, candidates.clamp(-1.0, 1.0)], dim=1)
-        scores = score(samples)
-        elite_scores, elite_index = scores.topk(config.n_elites, dim=1)
-        elites = samples[batch_index[:, None], elite_index]
-        improved = elite_scores[:, 0] > best_scores
-        best_scores = th.where(improved, elite_scores[:, 0], best_scores)
-        best_actions = th.where(improved[:, None], elites[:, 0], best_actions)
+        elites, best_actions, best_scores = _score_and_keep_best(
+            score, samples, config.n_elites, batch_index, best_actions, best_scores
+        )
         if iteration + 1 < config.n_iterations:
             mean = elites.mean(dim=1, keepdim=True)
             std = elites.std(dim=1, keepdim=True, unbiased=False).clamp_min(config.min_std)
     return best_actions, best_scores
+
+
+def _score_and_keep_best(
+    score: ActionScorer,
+    samples: th.Tensor,
+    n_elites: int,
+    batch_index: th.Tensor,
+    best_actions: th.Tensor,
+    best_scores: th.Tensor,
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """One CEM iteration's scoring: the elites ``(batch, n_elites, action_dim)`` and the best actions and scores so far."""
+    elite_scores, elite_index = score(samples).topk(n_elites, dim=1)
+    elites = samples[batch_index[:, None], elite_index]
+    improved = elite_scores[:, 0] > best_scores
+    best_scores = th.where(improved, elite_scores[:, 0], best_scores)
+    best_actions = th.where(improved[:, None], elites[:, 0], best_actions)
+    return elites, best_actions, best_scores
 
 
 def cem_noise_dim(action_dim: int, discrete_sizes: Sequence[int] = ()) -> int:
@@ -156,12 +170,9 @@ def _cem_maximize_hybrid(
         samples = th.cat([continuous, *blocks], dim=-1)
         if iteration == 0 and candidates is not None:
             samples = th.cat([samples, candidates.clamp(-1.0, 1.0)], dim=1)
-        scores = score(samples)
-        elite_scores, elite_index = scores.topk(config.n_elites, dim=1)
-        elites = samples[batch_index[:, None], elite_index]
-        improved = elite_scores[:, 0] > best_scores
-        best_scores = th.where(improved, elite_scores[:, 0], best_scores)
-        best_actions = th.where(improved[:, None], elites[:, 0], best_actions)
+        elites, best_actions, best_scores = _score_and_keep_best(
+            score, samples, config.n_elites, batch_index, best_actions, best_scores
+        )
         if iteration + 1 < config.n_iterations:
             if continuous_dim:  # a space of discrete parts only has no Gaussian to refit
                 mean = elites[..., :continuous_dim].mean(dim=1, keepdim=True)
