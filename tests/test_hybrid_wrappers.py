@@ -11,6 +11,7 @@ from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env
 from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.env_util import make_vec_env
+from zoo_settings import PD_CALLBACKS, TINY_PARAMS
 
 from sb3_qtopt import PDExpertCallback, QTOpt
 from sb3_qtopt.common.evaluation import evaluate_success
@@ -244,18 +245,7 @@ def test_qtopt_learns_the_wrapped_reach_with_the_expert():
 @pytest.mark.slow
 def test_zoo_trains_the_hybrid_entry(tmp_path):
     # The yml entry of the hybrid id, with tiny settings and its callbacks shortened; the plugin registers the id
-    params = [
-        "learning_starts:50",
-        "buffer_size:2000",
-        "batch_size:16",
-        "policy_kwargs:dict(net_arch=[16,16])",
-        "cem_samples:8",
-        "cem_elites:2",
-        "target_cem_samples:8",
-        "target_cem_elites:2",
-        "callback:[{'sb3_qtopt.PDExpertCallback': dict(n_offline_steps=100, verbose=1)},"
-        "{'sb3_qtopt.OfflinePretrainCallback': dict(gradient_steps=20)}]",
-    ]
+    params = [*TINY_PARAMS, PD_CALLBACKS]
     command = [sys.executable, "-m", "rl_zoo3.train", "--algo", "qtopt", "--env", PICK_HYBRID, "-n", "150"]
     command += ["--seed", "0", "-f", str(tmp_path), "-params", *params]
     result = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
