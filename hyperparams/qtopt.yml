@@ -116,7 +116,7 @@ PandaStack-v3:
 
 # The object recipe without its expert callbacks (no PD expert for Flip): 150k online steps. FlipRewardWrapper
 # scores relabelled goals one by one: panda-gym 3.0.x's compute_reward returns an n x n matrix for n goals.
-# success: running (benchmarks/run.py --configs flip_recipe --seeds 0, docs/results.md)
+# success: not measured yet (benchmarks/run.py --configs flip_recipe --seeds 0, docs/results.md)
 PandaFlip-v3:
   <<: *panda-object-recipe
   n_timesteps: !!float 1.5e5
