@@ -110,7 +110,8 @@ PandaSlide-v3:
 
 # The object recipe above; the PD expert stacks the two cubes (0.95 pure-expert success). HGG is not used here
 # anyway: HGGGoalWrapper only moves panda-gym's single "target" marker, Stack has two.
-# success: running (benchmarks/run.py --configs stack_recipe --seeds 0, docs/results.md)
+# Success at 150k env steps, 50 test episodes, seed 0: 0.18 (0.16-0.24 from 120k on); 3902 s on one CPU core beside
+#   other jobs. Reproduce: python benchmarks/run.py --configs stack_recipe --seeds 0 (docs/results.md)
 PandaStack-v3:
   <<: *panda-object-recipe
 
