@@ -704,19 +704,9 @@ class QTOpt(OffPolicyAlgorithm):
         gradient, with the target CEM settings).
         """
         features = self.critic.extract_features(observations, self.critic.features_extractor)
-        if self.policy.discrete_sizes:
-            random_actions = uniform_actions(
-                features.shape[0],
-                self.conservative_samples,
-                self.policy.action_dim,
-                self.policy.discrete_sizes,
-                features.device,
-            )
-        else:
-            random_actions = th.rand(
-                features.shape[0], self.conservative_samples, self.policy.action_dim, device=features.device
-            )
-            random_actions = random_actions * 2 - 1
+        random_actions = uniform_actions(
+            features.shape[0], self.conservative_samples, self.policy.action_dim, self.policy.discrete_sizes, features.device
+        )
         with th.no_grad():
             greedy_actions, _ = self.policy.cem_argmax(
                 self.critic,
